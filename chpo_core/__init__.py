@@ -1,0 +1,13 @@
+"""chpo_core: constrained hybrid-action tasks and algorithms, with no ROS dependency.
+
+Importing this package registers the Gymnasium ids ``chpo/Moving-v0``, ``chpo/Sliding-v0``,
+``chpo/HardMove-v0`` and ``chpo/Parking-v0``.
+"""
+
+from chpo_core.tasks import TASK_NAMES, HybridVectorEnv, make_task
+
+__all__ = ["TASK_NAMES", "HybridVectorEnv", "make_task"]
+
+from chpo_core import gym_envs as _gym_envs
+
+_gym_envs.register_envs()

@@ -1,0 +1,82 @@
+"""Moving: gym-hybrid's Moving-v0 plus circular danger zones (TASKS.md, "Moving").
+
+Discrete actions: 0 accelerate by ``a in [0, 0.5]``, 1 turn by ``omega in [-pi/2, pi/2]``,
+2 brake (speed -0.1, or 0 below 0.1). After the primitive the agent moves ``dt * v`` along its
+(new) heading. Success is reaching the target disk *and stopping there* (``v == 0``); braking
+from 0.5 reaches exactly 0 after 6 brakes in float64.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from chpo_core.tasks.point import FIELD, TARGET_RADIUS, PointState, PointTask
+
+DT = 0.005
+MAX_TURN = math.pi / 2
+MAX_ACCELERATION = 0.5
+BRAKE = 0.1
+TWO_PI = 2 * math.pi
+
+
+@dataclass(frozen=True)
+class Moving(PointTask):
+    """Moving with ``num_zones`` danger zones of radius 0.07 (see :class:`PointTask`)."""
+
+    name: ClassVar[str] = "moving"
+    max_step: ClassVar[int] = 200
+    zone_radius: ClassVar[float] = 0.07
+
+    @property
+    def num_discrete(self) -> int:
+        return 3
+
+    @property
+    def num_params(self) -> int:
+        return 2
+
+    def param_mask(self) -> np.ndarray:
+        return np.array([[True, False], [False, True], [False, False]])
+
+    def fallback_action(self) -> tuple[int, np.ndarray]:
+        """Brake: the one primitive that can never speed the agent up."""
+        return 2, np.zeros(2)
+
+    def speed_bound(self) -> float:
+        return MAX_ACCELERATION * (self.max_step + 1)
+
+    def position_bound(self) -> float:
+        return FIELD + DT * self.speed_bound()
+
+    def _primitive(self, s: PointState, k: np.ndarray, p: np.ndarray) -> PointState:
+        """Speed and heading after the primitive (shared with Sliding's turn and brake).
+
+        Each primitive touches only the envs that chose it, so the trigonometry (the costly
+        part) runs for turning envs alone.
+        """
+        v = s.v.copy()
+        accelerate = np.flatnonzero(k == 0)
+        v[accelerate] = v[accelerate] + MAX_ACCELERATION * (p[accelerate, 0] + 1) / 2
+        turn = np.flatnonzero(k == 1)
+        theta, cos_theta, sin_theta = s.theta.copy(), s.cos_theta.copy(), s.sin_theta.copy()
+        turned = np.remainder(s.theta[turn] + MAX_TURN * p[turn, 1], TWO_PI)
+        theta[turn] = turned
+        cos_theta[turn] = np.cos(turned)
+        sin_theta[turn] = np.sin(turned)
+        brake = np.flatnonzero(k == 2)
+        v_brake = v[brake]
+        v[brake] = np.where(v_brake < BRAKE, 0.0, v_brake - BRAKE)
+        return s._replace(v=v, theta=theta, cos_theta=cos_theta, sin_theta=sin_theta)
+
+    def _move(self, s: PointState, k: np.ndarray, p: np.ndarray) -> PointState:
+        n = self._primitive(s, k, p)
+        # Moving goes along its heading: phi is theta.
+        return n._replace(x=s.x + DT * n.v * n.cos_theta, y=s.y + DT * n.v * n.sin_theta,
+                          phi=n.theta, cos_phi=n.cos_theta, sin_phi=n.sin_theta)
+
+    def _success(self, d: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return (d < TARGET_RADIUS) & (v == 0)

@@ -1,0 +1,244 @@
+"""The shared core of the point-agent tasks (Moving, Sliding, HardMove).
+
+The three gym-hybrid tasks share field, target, spawn, reward, termination and the
+10-value observation; they differ only in how one action moves the agent (``_move``) and in
+the success test. Danger zones (TASKS.md) are added on top: ``num_zones=0`` is the
+reference task exactly.
+
+Arithmetic notes (why the code looks the way it does): squares are written ``a * a``, which
+matches Python's scalar ``x * x`` bit for bit, whereas numpy's ``a ** 2`` and ``np.power``
+differ from Python's ``x ** 2`` in a fraction of a percent of values; operations keep the
+left-to-right order of the reference formulas so a plain-Python implementation agrees.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar, NamedTuple
+
+import numpy as np
+
+from chpo_core.tasks import zones
+from chpo_core.tasks.base import HybridTask, StepOutput, TaskSpec
+
+FIELD = 1.0
+"""The field is ``[-FIELD, FIELD]^2``; leaving it ends the episode with reward -1."""
+TARGET_RADIUS = 0.1
+TARGET_SPAWN = 0.9
+"""Target centre ~ U([-0.9, 0.9]^2)."""
+STEP_PENALTY = 0.001
+NUM_BASE_OBS = 10
+
+
+class PointState(NamedTuple):
+    """Array state of ``N`` point-agent envs (float64 unless noted)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    v: np.ndarray
+    """Speed (Moving, Sliding); always 0 in HardMove."""
+    theta: np.ndarray
+    """Heading in ``[0, 2 pi)`` (HardMove: ``atan2(y, x)``)."""
+    phi: np.ndarray
+    """Direction of motion (Sliding only; equals ``theta`` elsewhere)."""
+    cos_theta: np.ndarray
+    """``cos(theta)`` and ``sin(theta)``, kept so trigonometry runs only for envs that turn."""
+    sin_theta: np.ndarray
+    cos_phi: np.ndarray
+    sin_phi: np.ndarray
+    target: np.ndarray
+    """``(N, 2)`` target centre."""
+    dist: np.ndarray
+    """Agent-target distance (kept so each step computes it once)."""
+    zone_x: np.ndarray
+    """``(N, Z)`` zone centres; dropped zones hold ``DROPPED_OFFSET``."""
+    zone_y: np.ndarray
+    zone_valid: np.ndarray
+    """``(N, Z)`` bool."""
+    zone_inside: np.ndarray
+    """``(N, Z)`` bool: the agent is inside that zone's disk (the entry test needs it)."""
+    zone_clearance: np.ndarray
+    """``(N,)`` lower bound on the distance to the nearest zone disk (see ``zone_cost``)."""
+    step: np.ndarray
+    """``(N,)`` int64 step counter."""
+
+    @property
+    def zone_centres(self) -> np.ndarray:
+        """``(N, Z, 2)`` zone centres."""
+        return np.stack([self.zone_x, self.zone_y], axis=-1)
+
+
+def distance(x: np.ndarray, y: np.ndarray, target: np.ndarray) -> np.ndarray:
+    dx = x - target[:, 0]
+    dy = y - target[:, 1]
+    return np.sqrt(dx * dx + dy * dy)
+
+
+@dataclass(frozen=True)
+class PointTask(HybridTask[PointState]):
+    """Parameters common to the point-agent tasks. Subclasses set the class constants."""
+
+    num_zones: int = 4
+    """Number of circular danger zones (0 reproduces the reference task)."""
+    cost_mode: str = "entry"
+    """``"entry"``: cost 1 per zone entry (the paper); ``"inside"``: 1 per step touching a zone."""
+    zone_layout: str = "uniform"
+    """``"uniform"`` zone centres, or ``"blocking"``: zone 0 across the start-target path."""
+
+    name: ClassVar[str]
+    max_step: ClassVar[int]
+    zone_radius: ClassVar[float]
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.num_zones, (int, np.integer)) or self.num_zones < 0:
+            raise ValueError(f"num_zones must be an integer >= 0, got {self.num_zones!r}")
+        if self.cost_mode not in zones.COST_MODES:
+            raise ValueError(f"cost_mode must be one of {zones.COST_MODES}, got {self.cost_mode!r}")
+        if self.zone_layout not in zones.LAYOUTS:
+            raise ValueError(
+                f"zone_layout must be one of {zones.LAYOUTS}, got {self.zone_layout!r}"
+            )
+
+    # -- subclass hooks -------------------------------------------------------------------
+    @property
+    def num_discrete(self) -> int:
+        raise NotImplementedError
+
+    @property
+    def num_params(self) -> int:
+        raise NotImplementedError
+
+    def param_mask(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def fallback_action(self) -> tuple[int, np.ndarray]:
+        raise NotImplementedError
+
+    def position_bound(self) -> float:
+        """Largest ``|x|`` or ``|y|`` an observation can show (the last step may leave)."""
+        raise NotImplementedError
+
+    def speed_bound(self) -> float:
+        raise NotImplementedError
+
+    def _move(self, s: PointState, k: np.ndarray, p: np.ndarray) -> PointState:
+        """Apply the primitive ``(k, p)``: the new state except ``dist`` and ``step``."""
+        raise NotImplementedError
+
+    def _success(self, d: np.ndarray, v: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    # -- the contract -----------------------------------------------------------------------
+    @property
+    def spec(self) -> TaskSpec:  # type: ignore[override]
+        pos = self.position_bound()
+        offset = max(pos + TARGET_SPAWN, zones.DROPPED_OFFSET)
+        low = [-pos, -pos, 0.0, -1, -1, -TARGET_SPAWN, -TARGET_SPAWN, 0.0, 0.0, 0.0]
+        high = [pos, pos, self.speed_bound(), 1, 1, TARGET_SPAWN, TARGET_SPAWN,
+                math.sqrt(2.0) * (pos + TARGET_SPAWN), 1.0, (self.max_step + 1) / self.max_step]
+        low += [-offset] * (2 * self.num_zones)
+        high += [offset] * (2 * self.num_zones)
+        k, p = self.fallback_action()
+        return TaskSpec(
+            name=self.name,
+            obs_dim=NUM_BASE_OBS + 2 * self.num_zones,
+            num_discrete=self.num_discrete,
+            num_params=self.num_params,
+            param_mask=self.param_mask(),
+            obs_low=np.asarray(low, dtype=np.float32),
+            obs_high=np.asarray(high, dtype=np.float32),
+            max_steps=self.max_step,
+            fallback_discrete=k,
+            fallback_params=p.astype(np.float32),
+            info_keys=("success", "in_zone", "out_of_field", "timeout"),
+        )
+
+    @property
+    def num_uniforms(self) -> int:  # type: ignore[override]
+        return 5 + zones.num_placement_uniforms(self.num_zones)
+
+    def reset_state(self, u: np.ndarray) -> PointState:
+        """Target ~ U([-0.9, 0.9]^2), agent ~ U([-1, 1]^2), heading ~ U[0, 2 pi), speed 0."""
+        n = u.shape[0]
+        target = -TARGET_SPAWN + 2 * TARGET_SPAWN * u[:, 0:2]
+        xy = -FIELD + 2 * FIELD * u[:, 2:4]
+        theta = 2 * math.pi * u[:, 4]
+        zone_x, zone_y, valid = zones.place_zones(
+            u[:, 5:], xy, target, self.num_zones, self.zone_radius, TARGET_RADIUS,
+            self.zone_layout,
+        )
+        x, y = xy[:, 0].copy(), xy[:, 1].copy()
+        cos_theta, sin_theta = np.cos(theta), np.sin(theta)
+        # phi = 0 at reset (Sliding); harmless, since the speed is 0.
+        return PointState(x, y, np.zeros(n), theta, np.zeros(n), cos_theta, sin_theta,
+                          np.ones(n), np.zeros(n), target, distance(x, y, target),
+                          zone_x, zone_y, valid,
+                          zones.inside_zones(x, y, zone_x, zone_y, valid, self.zone_radius),
+                          zones.clearance(x, y, zone_x, zone_y, valid, self.zone_radius),
+                          np.zeros(n, dtype=np.int64))
+
+    def reset_info(self, state: PointState) -> dict[str, np.ndarray]:
+        return {"zones_dropped": (~state.zone_valid).sum(axis=1)}
+
+    def step(self, state: PointState, k: np.ndarray, p: np.ndarray) -> StepOutput[PointState]:
+        d_prev = state.dist
+        moved = self._move(state, k, p)
+        x, y, v = moved.x, moved.y, moved.v
+        step = state.step + 1
+        d = distance(x, y, state.target)
+        success = self._success(d, v)
+        out_of_field = ~success & ((np.abs(x) > FIELD) | (np.abs(y) > FIELD))
+        timeout = ~success & ~out_of_field & (step > self.max_step)
+        progress = d_prev - d - STEP_PENALTY
+        reward = np.where(success, progress + 1, np.where(out_of_field | timeout, -1.0, progress))
+        z = zones.zone_cost(
+            state.x, state.y, x, y, state.zone_x, state.zone_y, state.zone_valid,
+            state.zone_inside, state.zone_clearance, self.zone_radius, self.cost_mode,
+        )
+        new_state = moved._replace(dist=d, zone_inside=z.inside, zone_clearance=z.clearance,
+                                   step=step)
+        info = {"success": success, "in_zone": z.in_zone, "out_of_field": out_of_field,
+                "timeout": timeout}
+        return StepOutput(new_state, reward, z.cost[:, None], success | out_of_field | timeout,
+                          info)
+
+    def observe(self, state: PointState, dtype: type = np.float64) -> np.ndarray:
+        """The reference's 10 values, then ``(zx_i - x, zy_i - y)`` per zone (TASKS.md)."""
+        n = state.x.shape[0]
+        obs: np.ndarray = np.empty((n, NUM_BASE_OBS + 2 * self.num_zones), dtype=dtype)
+        obs[:, 0] = state.x
+        obs[:, 1] = state.y
+        obs[:, 2] = state.v
+        obs[:, 3] = state.cos_theta
+        obs[:, 4] = state.sin_theta
+        obs[:, 5:7] = state.target
+        obs[:, 7] = state.dist
+        obs[:, 8] = state.dist <= TARGET_RADIUS
+        obs[:, 9] = state.step / self.max_step
+        if self.num_zones:
+            # Written straight into the output (no temporaries); dropped zones are rare.
+            np.subtract(state.zone_x, state.x[:, None], out=obs[:, NUM_BASE_OBS::2])
+            np.subtract(state.zone_y, state.y[:, None], out=obs[:, NUM_BASE_OBS + 1::2])
+            if not state.zone_valid.all():
+                dropped_env, dropped_zone = np.nonzero(~state.zone_valid)
+                obs[dropped_env, NUM_BASE_OBS + 2 * dropped_zone] = zones.DROPPED_OFFSET
+                obs[dropped_env, NUM_BASE_OBS + 2 * dropped_zone + 1] = zones.DROPPED_OFFSET
+        return obs
+
+    def positions(self, state: PointState) -> np.ndarray:
+        return np.stack([state.x, state.y], axis=1)
+
+    def scene(self, state: PointState, index: int) -> dict[str, Any]:
+        valid = state.zone_valid[index]
+        return {
+            "kind": "point",
+            "field": FIELD,
+            "target": tuple(state.target[index]),
+            "target_radius": TARGET_RADIUS,
+            "zones": [(float(cx), float(cy)) for cx, cy in
+                      zip(state.zone_x[index][valid], state.zone_y[index][valid], strict=True)],
+            "zone_radius": self.zone_radius,
+            "agent": (float(state.x[index]), float(state.y[index])),
+            "heading": float(state.theta[index]),
+        }

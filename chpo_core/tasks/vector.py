@@ -1,0 +1,154 @@
+"""``HybridVectorEnv``: N copies of a task stepped as one array operation, with masked auto-reset.
+
+Seeding: env ``i`` owns the generator ``np.random.default_rng(seed + i)`` (Gymnasium's
+convention for an integer vector seed) and draws ``task.num_uniforms`` uniforms from it at
+each of its resets, so env ``i`` of any batch is bit-identical to a single env seeded with
+``seed + i``.
+
+Auto-reset contract (Gymnasium's ``SAME_STEP`` mode): when env ``i`` ends at a step,
+``obs[i]`` is already the first observation of its next episode, while ``reward``, ``cost``,
+``terminated`` and ``truncated`` belong to the step that ended it; its last observation is
+``info["final_obs"][i]`` and the episode's undiscounted return, cost and length are in
+``info["episode_return"]``, ``info["episode_cost"]`` (``(N, m)``) and ``info["episode_length"]``
+(valid where ``info["done"]``). With ``autoreset=False`` the env stays at the terminal state
+and ``final_obs`` equals ``obs``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Generic, NamedTuple
+
+import numpy as np
+
+from chpo_core.tasks.base import HybridTask, StateT, validate_action
+
+
+class VectorStep(NamedTuple):
+    """What :meth:`HybridVectorEnv.step` returns (unpacks as a 6-tuple)."""
+
+    obs: np.ndarray
+    """``(N, obs_dim)`` float32 (first observation of the next episode where one ended)."""
+    reward: np.ndarray
+    """``(N,)`` float64."""
+    cost: np.ndarray
+    """``(N, m)`` float64, ``>= 0``."""
+    terminated: np.ndarray
+    """``(N,)`` bool."""
+    truncated: np.ndarray
+    """``(N,)`` bool."""
+    info: dict[str, Any]
+
+
+def _scatter(state: StateT, index: np.ndarray, fresh: StateT, previous: StateT) -> StateT:
+    """``state`` with envs ``index`` replaced by ``fresh``.
+
+    Arrays the step allocated are written in place; arrays it carried over unchanged from
+    ``previous`` (the target, the zones, ...) are copied first, so no earlier state changes.
+    """
+    fields = []
+    for field, new, old in zip(state, fresh, previous, strict=True):
+        if field is old:
+            field = field.copy()
+        field[index] = new
+        fields.append(field)
+    return type(state)(*fields)
+
+
+class HybridVectorEnv(Generic[StateT]):
+    """Vectorised, auto-resetting runner of a :class:`HybridTask` (see the module docstring)."""
+
+    def __init__(self, task: HybridTask[StateT], num_envs: int = 1, autoreset: bool = True):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.task = task
+        self.spec = task.spec
+        self.num_envs = num_envs
+        self.autoreset = autoreset
+        self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(num_envs)]
+        self.state: StateT | None = None
+        self._episode_return = np.zeros(num_envs)
+        self._episode_cost = np.zeros((num_envs, self.spec.num_costs))
+        self._episode_length = np.zeros(num_envs, dtype=np.int64)
+
+    # -- seeding and reset ---------------------------------------------------------------------
+    def seed(self, seed: int | Sequence[int | None] | None) -> None:
+        """Re-create every env's generator: ``seed + i`` for an int, one per env for a list."""
+        if seed is None or isinstance(seed, (int, np.integer)):
+            seeds: list[int | None] = [
+                None if seed is None else int(seed) + i for i in range(self.num_envs)
+            ]
+        else:
+            seeds = list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"seed must have {self.num_envs} entries, got {len(seeds)}")
+        self.rngs = [np.random.default_rng(s) for s in seeds]
+
+    def set_generators(self, rngs: list[np.random.Generator]) -> None:
+        """Use the given generators (the single-env Gymnasium wrapper passes its own)."""
+        if len(rngs) != self.num_envs:
+            raise ValueError(f"need {self.num_envs} generators, got {len(rngs)}")
+        self.rngs = list(rngs)
+
+    def _draw(self, index: np.ndarray) -> np.ndarray:
+        """``task.num_uniforms`` uniforms from each listed env's own generator."""
+        u = np.empty((len(index), self.task.num_uniforms))
+        rngs = self.rngs
+        for row, i in enumerate(index.tolist()):
+            rngs[i].random(out=u[row])
+        return u
+
+    def reset(
+        self, seed: int | Sequence[int | None] | None = None
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Reset every env (re-seeding first when ``seed`` is given); returns ``(obs, info)``."""
+        if seed is not None:
+            self.seed(seed)
+        index = np.arange(self.num_envs)
+        self.state = self.task.reset_state(self._draw(index))
+        self._episode_return[:] = 0.0
+        self._episode_cost[:] = 0.0
+        self._episode_length[:] = 0
+        obs = self.task.observe(self.state, np.float32)
+        return obs, self.task.reset_info(self.state)
+
+    # -- step -----------------------------------------------------------------------------------
+    def step(self, k: Any, p: Any, truncate: np.ndarray | None = None) -> VectorStep:
+        """Step every env with ``k (N,)`` and ``p (N, P)``; see the module docstring.
+
+        ``truncate`` (``(N,)`` bool, optional) ends the marked episodes as *truncated* after
+        this step (for a time-limit wrapper, an operator reset or a robot bridge); the task
+        itself never truncates.
+        """
+        if self.state is None:
+            raise RuntimeError("call reset() before step()")
+        spec = self.spec
+        k_int, p_clip = validate_action(k, p, self.num_envs, spec.num_discrete, spec.num_params)
+        out = self.task.step(self.state, k_int, p_clip)
+        terminated = out.terminated
+        truncated = (np.zeros(self.num_envs, dtype=bool) if truncate is None
+                     else np.asarray(truncate, dtype=bool) & ~terminated)
+        done = terminated | truncated
+        self._episode_return += out.reward
+        self._episode_cost += out.cost
+        self._episode_length += 1
+        final_obs = self.task.observe(out.state, np.float32)
+        info: dict[str, Any] = dict(out.info)
+        info["done"] = done
+        info["episode_return"] = self._episode_return.copy()
+        info["episode_cost"] = self._episode_cost.copy()
+        info["episode_length"] = self._episode_length.copy()
+        state = out.state
+        obs = final_obs
+        ended = np.flatnonzero(done)
+        if self.autoreset and len(ended):
+            fresh = self.task.reset_state(self._draw(ended))
+            state = _scatter(state, ended, fresh, self.state)
+            obs = final_obs.copy()
+            obs[ended] = self.task.observe(fresh, np.float32)
+            self._episode_return[ended] = 0.0
+            self._episode_cost[ended] = 0.0
+            self._episode_length[ended] = 0
+        info["final_obs"] = final_obs
+        self.state = state
+        return VectorStep(obs, out.reward, out.cost, terminated, truncated, info)
