@@ -92,6 +92,7 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	$(ROS_ENV) $(PY) benchmarks/bench_tasks.py
+	$(ROS_ENV) $(PY) benchmarks/reference_controllers.py
 
 lint: $(STAMP)
 	$(PY) -m ruff check .

@@ -6,7 +6,7 @@ avoided (one detour waypoint), in the default and the harder variants; for Parki
 scripted planner. Each row is ``--episodes`` held-out episodes (episode ``i`` seeded
 ``seed + i``). Writes ``benchmarks/results/reference_controllers.{json,md}``.
 
-    .venv/bin/python benchmarks/reference_controllers.py [--episodes 1000]
+    .venv/bin/python benchmarks/reference_controllers.py [--episodes 1000] [--parking-episodes 200]
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ POINT_VARIANTS = [
 ]
 
 
-def rows_for(episodes: int, seed: int) -> list[dict]:
+def rows_for(episodes: int, parking_episodes: int, seed: int) -> list[dict]:
     rows = []
     cases: list[tuple[str, str, dict, str]] = []
     for task in ("moving", "sliding", "hardmove"):
@@ -49,7 +49,8 @@ def rows_for(episodes: int, seed: int) -> list[dict]:
         else:
             policy = controller_policy(task, avoid_zones=controller != "scripted, straight")
         start = time.perf_counter()
-        summary = run_episodes(task, policy, episodes, seed=seed).summary()
+        count = parking_episodes if task_name == "parking" else episodes
+        summary = run_episodes(task, policy, count, seed=seed).summary()
         summary.update(task=task_name, variant=label, controller=controller,
                        seconds=time.perf_counter() - start)
         rows.append(summary)
@@ -62,10 +63,14 @@ def rows_for(episodes: int, seed: int) -> list[dict]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument("--parking-episodes", type=int, default=200,
+                        help="episodes per Parking row (the planner searches ~0.3 s each)")
     parser.add_argument("--seed", type=int, default=10_000)
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = parser.parse_args(argv)
-    rows = rows_for(args.episodes, args.seed)
+    started = time.perf_counter()
+    rows = rows_for(args.episodes, args.parking_episodes, args.seed)
+    elapsed = time.perf_counter() - started
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "reference_controllers.json").write_text(json.dumps(rows, indent=2))
@@ -78,8 +83,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['cost_mean']:.3f} ± {r['cost_std']:.3f} | {r['success_rate']:.3f} | "
             f"{r['length_mean']:.1f} |")
     lines.append("")
-    last_seed = args.seed + args.episodes - 1
-    lines.append(f"{args.episodes} episodes per row, seeds {args.seed}..{last_seed}; "
+    lines.append(f"{args.episodes} episodes per row ({args.parking_episodes} for Parking), "
+                 f"episode i seeded {args.seed} + i; took {elapsed:.0f} s; "
                  "`.venv/bin/python benchmarks/reference_controllers.py`.")
     (out / "reference_controllers.md").write_text("\n".join(lines) + "\n")
     return 0

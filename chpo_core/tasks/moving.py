@@ -23,13 +23,39 @@ BRAKE = 0.1
 TWO_PI = 2 * math.pi
 
 
+def wrap_heading(a: np.ndarray) -> np.ndarray:
+    """``a % (2 pi)`` (Python's float modulo, bit for bit) for ``a`` in ``[-2 pi, 4 pi)``.
+
+    There ``fmod`` is an exact subtraction of one period (Sterbenz), so two selects replace
+    ``np.remainder``, which is several times slower.
+    """
+    return np.where(a >= TWO_PI, a - TWO_PI, np.where(a < 0.0, a + TWO_PI, a + 0.0))
+
+
 @dataclass(frozen=True)
 class Moving(PointTask):
     """Moving with ``num_zones`` danger zones of radius 0.07 (see :class:`PointTask`)."""
 
+    speed_limit: float | None = None
+    """Optional second cost signal ``"speed"``: 1 per step that ends faster than this.
+    (Not in the paper; a two-constraint variant for testing multi-cost algorithms.)"""
+
     name: ClassVar[str] = "moving"
     max_step: ClassVar[int] = 200
     zone_radius: ClassVar[float] = 0.07
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.speed_limit is not None and not self.speed_limit > 0:
+            raise ValueError(f"speed_limit must be > 0 or None, got {self.speed_limit!r}")
+
+    def cost_names(self) -> tuple[str, ...]:
+        return ("zone",) if self.speed_limit is None else ("zone", "speed")
+
+    def extra_costs(self, state: PointState) -> list[np.ndarray]:
+        if self.speed_limit is None:
+            return []
+        return [(state.v > self.speed_limit).astype(np.float64)]
 
     @property
     def num_discrete(self) -> int:
@@ -63,7 +89,7 @@ class Moving(PointTask):
         v[accelerate] = v[accelerate] + MAX_ACCELERATION * (p[accelerate, 0] + 1) / 2
         turn = np.flatnonzero(k == 1)
         theta, cos_theta, sin_theta = s.theta.copy(), s.cos_theta.copy(), s.sin_theta.copy()
-        turned = np.remainder(s.theta[turn] + MAX_TURN * p[turn, 1], TWO_PI)
+        turned = wrap_heading(s.theta[turn] + MAX_TURN * p[turn, 1])
         theta[turn] = turned
         cos_theta[turn] = np.cos(turned)
         sin_theta[turn] = np.sin(turned)

@@ -129,6 +129,14 @@ class PointTask(HybridTask[PointState]):
     def _success(self, d: np.ndarray, v: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
+    def cost_names(self) -> tuple[str, ...]:
+        """Names of the cost signals; the zone cost is always first."""
+        return ("zone",)
+
+    def extra_costs(self, state: PointState) -> list[np.ndarray]:
+        """Further ``(N,)`` cost signals of the state after a step (none by default)."""
+        return []
+
     # -- the contract -----------------------------------------------------------------------
     @property
     def spec(self) -> TaskSpec:  # type: ignore[override]
@@ -151,6 +159,7 @@ class PointTask(HybridTask[PointState]):
             max_steps=self.max_step,
             fallback_discrete=k,
             fallback_params=p.astype(np.float32),
+            cost_names=self.cost_names(),
             info_keys=("success", "in_zone", "out_of_field", "timeout"),
         )
 
@@ -200,8 +209,9 @@ class PointTask(HybridTask[PointState]):
                                    step=step)
         info = {"success": success, "in_zone": z.in_zone, "out_of_field": out_of_field,
                 "timeout": timeout}
-        return StepOutput(new_state, reward, z.cost[:, None], success | out_of_field | timeout,
-                          info)
+        extra = self.extra_costs(new_state)
+        cost = np.stack([z.cost, *extra], axis=1) if extra else z.cost[:, None]
+        return StepOutput(new_state, reward, cost, success | out_of_field | timeout, info)
 
     def observe(self, state: PointState, dtype: type = np.float64) -> np.ndarray:
         """The reference's 10 values, then ``(zx_i - x, zy_i - y)`` per zone (TASKS.md)."""
@@ -214,8 +224,8 @@ class PointTask(HybridTask[PointState]):
         obs[:, 4] = state.sin_theta
         obs[:, 5:7] = state.target
         obs[:, 7] = state.dist
-        obs[:, 8] = state.dist <= TARGET_RADIUS
-        obs[:, 9] = state.step / self.max_step
+        np.less_equal(state.dist, TARGET_RADIUS, out=obs[:, 8])
+        np.divide(state.step, self.max_step, out=obs[:, 9])
         if self.num_zones:
             # Written straight into the output (no temporaries); dropped zones are rare.
             np.subtract(state.zone_x, state.x[:, None], out=obs[:, NUM_BASE_OBS::2])

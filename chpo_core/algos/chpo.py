@@ -1,0 +1,296 @@
+"""CHPO: Constrained Hybrid-action Policy Optimization (the paper's Algorithm 1).
+
+One epoch, top to bottom (:meth:`CHPO.train_epoch`):
+
+1. :meth:`collect_rollout`: the current policy acts for ``rollout_steps`` steps in
+   ``num_envs`` envs, storing ``(s, k, p, log pi_d, log pi_c, r, c_i, terminated,
+   truncated)`` and the critics' values.
+2. Advantages and returns for the reward and every cost with the same estimator
+   (:func:`chpo_core.buffers.compute_advantages`; ``gae_lambda = 1`` is the paper's T-step
+   return).
+3. Constraint check (:mod:`chpo_core.constraint`): the mean undiscounted episodic cost of
+   the episodes the current policy completed, against each limit (plus ``switch_margin``).
+4. :meth:`update`: ``update_epochs`` passes of shuffled minibatches. The policy loss is the
+   HPPO-style sum of a clipped surrogate for the discrete actor (ratio of ``pi_d(k|s)``) and
+   one for the continuous actor (ratio of ``pi_c`` over the parameters ``param_mask[k]``
+   uses), with the reward advantage (Eq. 12) when every constraint holds, or the negated
+   advantage of the most violated cost (Eq. 13) otherwise. Both critics regress on their
+   returns-to-go in *both* branches (Eqs. 6, 7).
+5. The epoch counts as a reward or a cost update; the C/A ratio is cost updates / updates.
+
+HPO (the paper's ablation) is the same with the constraint module removed: every update
+is a reward update.
+
+Choices where the paper is silent (DI-engine's HPPO on these tasks is the starting point):
+rollout 16 envs x 200 steps = 3200, 10 passes, per-minibatch advantage normalisation,
+per-network gradient clipping at 0.5, value weight 0.5, entropy bonus 0.001 (the discrete
+entropy plus the Gaussian entropy of the parameters the taken action uses), Adam with
+``eps = 1e-5``, the Gaussian mean through ``tanh`` with a learned state-independent
+log-std starting at ``log 0.3`` (DI-engine's fixed sigma), unsquashed samples clipped by the
+task, observation normalisation frozen within an epoch, advantages computed once per epoch
+(not recomputed every pass).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import numpy as np
+import torch
+
+from chpo_core.buffers import RolloutBatch, RolloutBuffer
+from chpo_core.config import TrainConfig
+from chpo_core.constraint import Branch, EpisodicCostEstimator, choose_branch
+from chpo_core.losses import approx_kl, clip_fraction, clipped_surrogate_loss, normalize, value_loss
+from chpo_core.networks import CONTINUOUS_ACTOR
+from chpo_core.policy import HybridActorCritic
+from chpo_core.tasks import HybridVectorEnv, make_task
+
+TRAIN_SEED_STRIDE = 1000
+"""Training env ``i`` of seed ``s`` is seeded ``1000 s + i``; evaluation uses other seeds."""
+
+
+class CHPO:
+    """CHPO (or HPO with ``config.algo == "hpo"``) on one task; see the module docstring."""
+
+    def __init__(self, config: TrainConfig):
+        self.config = cfg = config.resolved()
+        torch.set_num_threads(cfg.torch_threads)
+        torch.manual_seed(cfg.seed)
+        self.task = make_task(cfg.task, **cfg.task_kwargs())
+        spec = self.task.spec
+        if len(cfg.cost_limits) != spec.num_costs:
+            raise ValueError(f"cost_limits must have one entry per cost signal {spec.cost_names}, "
+                             f"got {list(cfg.cost_limits)}")
+        self.cost_limits = np.asarray(cfg.cost_limits)
+        self.env = HybridVectorEnv(self.task, num_envs=cfg.num_envs)
+        self.obs, _ = self.env.reset(
+            seed=[TRAIN_SEED_STRIDE * cfg.seed + i for i in range(cfg.num_envs)])
+        self.model = HybridActorCritic(spec.obs_dim, spec.num_discrete, spec.num_params,
+                                       spec.num_costs, spec.param_mask,
+                                       log_std_init=cfg.log_std_init,
+                                       normalize_obs=cfg.normalize_obs)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.learning_rate, eps=1e-5)
+        self.sample_generator = torch.Generator().manual_seed(cfg.seed)
+        self.shuffle_rng = np.random.default_rng(cfg.seed)
+        self.buffer = RolloutBuffer(cfg.rollout_steps, cfg.num_envs, spec.obs_dim,
+                                    spec.num_params, spec.num_costs)
+        self.cost_estimator = EpisodicCostEstimator(spec.num_costs, cfg.cost_min_episodes,
+                                                    cfg.cost_window)
+        self.global_step = 0
+        self.epoch = 0
+        self.cost_updates = 0
+        self.recent_returns: deque[float] = deque(maxlen=100)
+        self.recent_costs: deque[list[float]] = deque(maxlen=100)
+
+    # -- 1. rollout ------------------------------------------------------------------------------
+    def collect_rollout(self) -> tuple[RolloutBatch, dict[str, Any]]:
+        """Run the current policy for one epoch; returns the batch and episode statistics."""
+        cfg, buf = self.config, self.buffer
+        returns, costs, lengths, successes = [], [], [], []
+        for t in range(cfg.rollout_steps):
+            out = self.model.act(self.obs, generator=self.sample_generator)
+            buf.obs[t] = self.obs
+            buf.k[t], buf.p[t] = out.k, out.p
+            buf.log_prob_discrete[t] = out.log_prob_discrete
+            buf.log_prob_continuous[t] = out.log_prob_continuous
+            buf.values_reward[t], buf.values_costs[t] = out.value_reward, out.value_costs
+            step = self.env.step(out.k, out.p)
+            buf.rewards[t], buf.costs[t] = step.reward, step.cost
+            buf.terminated[t] = step.terminated
+            done = step.info["done"]
+            buf.episode_end[t] = done
+            # Truncated steps bootstrap from the value of their final observation.
+            truncated = np.flatnonzero(step.truncated)
+            if truncated.size:
+                v_r, v_c = self.model.values(step.info["final_obs"][truncated])
+                buf.next_values_reward[t, truncated] = v_r
+                buf.next_values_costs[t, truncated] = v_c
+            ended = np.flatnonzero(done)
+            if ended.size:
+                returns += step.info["episode_return"][ended].tolist()
+                costs += step.info["episode_cost"][ended].tolist()
+                lengths += step.info["episode_length"][ended].tolist()
+                successes += step.info["success"][ended].tolist()
+                self.cost_estimator.add(step.info["episode_cost"][ended])
+            self.obs = step.obs
+        # V(s_{t+1}) is the next row's value; the last row bootstraps from the current obs.
+        last_r, last_c = self.model.values(self.obs)
+        next_r = np.concatenate([buf.values_reward[1:], last_r[None]])
+        next_c = np.concatenate([buf.values_costs[1:], last_c[None]])
+        keep = ~(buf.episode_end & ~buf.terminated)  # truncated entries were set above
+        buf.next_values_reward[keep] = next_r[keep]
+        buf.next_values_costs[keep] = next_c[keep]
+        self.global_step += cfg.steps_per_epoch
+        self.recent_returns.extend(returns)
+        self.recent_costs.extend(costs)
+        stats = {
+            "episodes": len(returns),
+            "episodic_return": float(np.mean(returns)) if returns else float("nan"),
+            "episodic_cost": (np.mean(costs, axis=0) if costs
+                              else np.full(len(self.cost_limits), np.nan)),
+            "episodic_length": float(np.mean(lengths)) if lengths else float("nan"),
+            "success_rate": float(np.mean(successes)) if successes else float("nan"),
+        }
+        return buf.finish(cfg.gamma, cfg.gae_lambda), stats
+
+    # -- 3. the switch ---------------------------------------------------------------------------
+    def choose_branch(self, mean_cost: np.ndarray) -> Branch:
+        if self.config.algo == "hpo":
+            return Branch(False, -1)
+        return choose_branch(mean_cost, self.cost_limits, self.config.switch_margin)
+
+    # -- 4. update ---------------------------------------------------------------------------------
+    def update(self, batch: RolloutBatch, branch: Branch) -> dict[str, float]:
+        """``update_epochs`` passes of minibatch steps on ``batch`` for the chosen ``branch``."""
+        cfg = self.config
+        obs = torch.as_tensor(batch.obs)
+        k = torch.as_tensor(batch.k)
+        p = torch.as_tensor(batch.p)
+        old_log_d = torch.as_tensor(batch.log_prob_discrete, dtype=torch.float32)
+        old_log_c = torch.as_tensor(batch.log_prob_continuous, dtype=torch.float32)
+        if branch.cost_update:  # Eq. 13: minimise the cost surrogate = maximise with -A_c
+            adv = torch.as_tensor(-batch.advantages_costs[:, branch.cost_index],
+                                  dtype=torch.float32)
+        else:  # Eq. 12
+            adv = torch.as_tensor(batch.advantages_reward, dtype=torch.float32)
+        ret_r = torch.as_tensor(batch.returns_reward, dtype=torch.float32)
+        ret_c = torch.as_tensor(batch.returns_costs, dtype=torch.float32)
+        size = len(batch.obs)
+        mb = cfg.minibatch_size
+        assert mb is not None
+        sums: dict[str, float] = {}
+        count = 0
+        actor_extra = {CONTINUOUS_ACTOR: [self.model.log_std]}
+        for _ in range(cfg.update_epochs):
+            order = torch.as_tensor(self.shuffle_rng.permutation(size))
+            for start in range(0, size, mb):
+                idx = order[start:start + mb]
+                dist, v_r, v_c = self.model(obs[idx])
+                log_d, log_c = dist.log_prob(k[idx], p[idx])
+                a = normalize(adv[idx]) if cfg.normalize_advantages else adv[idx]
+                ratio_d, ratio_c = log_d - old_log_d[idx], log_c - old_log_c[idx]
+                loss_discrete = clipped_surrogate_loss(ratio_d, a, cfg.clip_ratio)
+                loss_continuous = clipped_surrogate_loss(ratio_c, a, cfg.clip_ratio)
+                loss_reward_critic = value_loss(v_r, ret_r[idx])
+                loss_cost_critics = value_loss(v_c, ret_c[idx]) * v_c.shape[1]
+                h_d, h_c = dist.entropy_given(k[idx])
+                entropy = (h_d + h_c).mean()
+                loss = (loss_discrete + loss_continuous
+                        + cfg.value_coef * (loss_reward_critic + loss_cost_critics)
+                        - cfg.entropy_coef * entropy)
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                self.model.net.clip_member_grads(cfg.max_grad_norm, actor_extra)
+                self.optimizer.step()
+                values = {
+                    "losses/policy_discrete": loss_discrete.item(),
+                    "losses/policy_continuous": loss_continuous.item(),
+                    "losses/value_reward": loss_reward_critic.item(),
+                    "losses/value_cost": loss_cost_critics.item(),
+                    "losses/entropy": entropy.item(),
+                    "losses/approx_kl_discrete": approx_kl(ratio_d).item(),
+                    "losses/approx_kl_continuous": approx_kl(ratio_c).item(),
+                    "losses/clipfrac": 0.5 * (clip_fraction(ratio_d, cfg.clip_ratio)
+                                              + clip_fraction(ratio_c, cfg.clip_ratio)).item(),
+                }
+                for key, value in values.items():
+                    sums[key] = sums.get(key, 0.0) + value
+                count += 1
+        return {key: value / count for key, value in sums.items()}
+
+    # -- one epoch ---------------------------------------------------------------------------------
+    def train_epoch(self) -> dict[str, Any]:
+        """Collect, check the constraint, update; return the epoch's ``progress.csv`` row."""
+        self.cost_estimator.start_epoch()
+        batch, stats = self.collect_rollout()
+        estimate = self.cost_estimator.estimate()
+        branch = self.choose_branch(estimate.mean_cost)
+        losses = self.update(batch, branch)
+        self.model.normalizer.update(batch.obs)
+        self.epoch += 1
+        self.cost_updates += int(branch.cost_update)
+        row: dict[str, Any] = {
+            "epoch": self.epoch,
+            "global_step": self.global_step,
+            "charts/episodes": stats["episodes"],
+            "charts/episodic_return": stats["episodic_return"],
+            "charts/episodic_length": stats["episodic_length"],
+            "charts/success_rate": stats["success_rate"],
+            "switch/branch": "cost" if branch.cost_update else "reward",
+            "switch/cost_index": branch.cost_index,
+            "switch/estimate_episodes": estimate.episodes,
+            "switch/estimate_source": estimate.source,
+            "switch/ca_ratio": self.cost_updates / self.epoch,
+        }
+        for i, name in enumerate(self.task.spec.cost_names):
+            suffix = "" if i == 0 else f"_{name}"
+            row[f"charts/episodic_cost{suffix}"] = float(stats["episodic_cost"][i])
+            row[f"switch/cost_estimate{suffix}"] = float(estimate.mean_cost[i])
+            row[f"switch/cost_limit{suffix}"] = float(self.cost_limits[i])
+        row.update(losses)
+        row["losses/log_std_mean"] = float(self.model.log_std.detach().mean())
+        return row
+
+    # -- acting ------------------------------------------------------------------------------------
+    def act(self, obs: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        out = self.model.act(obs, deterministic=deterministic, generator=self.sample_generator)
+        return out.k, out.p
+
+    # -- checkpoints -------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume bit-identically (tensors and plain Python values only,
+        so it loads with ``torch.load(weights_only=True)``)."""
+        env = self.env
+        assert env.state is not None
+        return {
+            "config": self.config.to_dict(),
+            "architecture": self.model.architecture(),
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "counters": {"global_step": self.global_step, "epoch": self.epoch,
+                         "cost_updates": self.cost_updates},
+            "env": {
+                "state": {name: torch.from_numpy(np.ascontiguousarray(value).copy())
+                          for name, value in env.state._asdict().items()},
+                "rng": [rng.bit_generator.state for rng in env.rngs],
+                "episode_return": torch.from_numpy(env._episode_return.copy()),
+                "episode_cost": torch.from_numpy(env._episode_cost.copy()),
+                "episode_length": torch.from_numpy(env._episode_length.copy()),
+                "obs": torch.from_numpy(self.obs.copy()),
+            },
+            "rng": {"sample": self.sample_generator.get_state(),
+                    "shuffle": self.shuffle_rng.bit_generator.state,
+                    "torch": torch.get_rng_state()},
+            "cost_estimator": self.cost_estimator.state_dict(),
+            "recent": {"returns": list(self.recent_returns),
+                       "costs": [list(c) for c in self.recent_costs]},
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        counters = state["counters"]
+        self.global_step = counters["global_step"]
+        self.epoch = counters["epoch"]
+        self.cost_updates = counters["cost_updates"]
+        env = self.env
+        assert env.state is not None
+        fields = state["env"]["state"]
+        env.state = type(env.state)(*(fields[name].numpy().copy()
+                                      for name in env.state._fields))
+        for rng, rng_state in zip(env.rngs, state["env"]["rng"], strict=True):
+            rng.bit_generator.state = rng_state
+        env._episode_return[:] = state["env"]["episode_return"].numpy()
+        env._episode_cost[:] = state["env"]["episode_cost"].numpy()
+        env._episode_length[:] = state["env"]["episode_length"].numpy()
+        self.obs = state["env"]["obs"].numpy().copy()
+        self.sample_generator.set_state(state["rng"]["sample"])
+        self.shuffle_rng.bit_generator.state = state["rng"]["shuffle"]
+        torch.set_rng_state(state["rng"]["torch"])
+        self.cost_estimator.load_state_dict(state["cost_estimator"])
+        self.recent_returns.clear()
+        self.recent_returns.extend(state["recent"]["returns"])
+        self.recent_costs.clear()
+        self.recent_costs.extend(state["recent"]["costs"])

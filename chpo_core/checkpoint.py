@@ -1,0 +1,65 @@
+"""Checkpoints: written atomically, loaded without unpickling code.
+
+A checkpoint is a dict of tensors and plain Python values (see ``CHPO.state_dict``), saved
+with ``torch.save`` to a temporary file that is fsynced and renamed over the target, and
+loaded with ``torch.load(weights_only=True)``: a policy node may take a path from the
+network and must not run what the file holds.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from chpo_core.policy import HybridActorCritic
+
+
+def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
+    """Write ``state`` to ``path`` atomically (temp file in the same folder, fsync, rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(state, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Load a checkpoint safely (``weights_only=True``: tensors and plain values only)."""
+    return torch.load(Path(path), map_location="cpu", weights_only=True)
+
+
+def load_policy(path_or_state: str | Path | dict[str, Any]) -> HybridActorCritic:
+    """The actor-critic of a checkpoint, in eval mode."""
+    state = (path_or_state if isinstance(path_or_state, dict)
+             else load_checkpoint(path_or_state))
+    model = HybridActorCritic.from_architecture(state["architecture"])
+    model.load_state_dict(state["model"])
+    model.eval()
+    return model
+
+
+def sha256_of(path: str | Path) -> str:
+    """Hex sha256 of a file (the PolicyUpdate message carries it)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()

@@ -1,0 +1,147 @@
+"""The ``chpo`` command: ``chpo train`` and ``chpo eval``.
+
+    chpo train --task moving --algo chpo --cost-limit 1.0 --seed 0 --out runs/moving
+    chpo train --resume runs/moving
+    chpo eval --run runs/moving --episodes 40 --seed 1 --json eval.json [--stochastic] [--render DIR]
+
+Every field of :class:`chpo_core.config.TrainConfig` is a ``chpo train`` flag, its help
+text being the field's docstring.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import types
+import typing
+from pathlib import Path
+from typing import Any
+
+from chpo_core.config import TrainConfig, field_docs
+
+FLAG_ALIASES = {"cost_limits": ["--cost-limit"]}
+
+
+def _add_config_flags(parser: argparse.ArgumentParser) -> None:
+    docs = field_docs(TrainConfig)
+    hints = typing.get_type_hints(TrainConfig)
+    for f in dataclasses.fields(TrainConfig):
+        if f.name == "extra":
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        names = [flag, *FLAG_ALIASES.get(f.name, [])]
+        default = f.default if f.default is not dataclasses.MISSING else None
+        help_text = f"{docs.get(f.name, '')} (default: {default})"
+        hint = hints[f.name]
+        args = typing.get_args(hint)
+        if hint is bool:
+            parser.add_argument(*names, dest=f.name, action=argparse.BooleanOptionalAction,
+                                default=None, help=help_text)
+        elif typing.get_origin(hint) is tuple:
+            parser.add_argument(*names, dest=f.name, type=args[0], nargs="+", default=None,
+                                help=help_text)
+        elif isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+            inner = next(a for a in args if a is not type(None))
+            parser.add_argument(*names, dest=f.name, type=inner, default=None, help=help_text)
+        else:
+            parser.add_argument(*names, dest=f.name, type=hint, default=None, help=help_text)
+
+
+def _config_from_args(args: argparse.Namespace) -> TrainConfig:
+    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)
+             if f.name != "extra" and getattr(args, f.name, None) is not None}
+    return TrainConfig(**given)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="chpo", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    train = sub.add_parser("train", help="train CHPO (or HPO) on a task")
+    train.add_argument("--out", help="run folder (created)")
+    train.add_argument("--resume", metavar="DIR", help="continue the run in DIR")
+    train.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_config_flags(train)
+    ev = sub.add_parser("eval", help="evaluate a run's final policy on held-out seeds")
+    ev.add_argument("--run", required=True, help="run folder with checkpoint.pt")
+    ev.add_argument("--episodes", type=int, default=40, help="episodes to run")
+    ev.add_argument("--seed", type=int, default=1,
+                    help="evaluation seed (episode i uses 1000000 + 1000 seed + i)")
+    ev.add_argument("--stochastic", action="store_true",
+                    help="sample actions instead of argmax / mean")
+    ev.add_argument("--json", help="write the summary to this file")
+    ev.add_argument("--render", metavar="DIR", help="write trajectory PNGs of the episodes")
+    return parser
+
+
+def _train(args: argparse.Namespace) -> int:
+    from chpo_core.training import train
+
+    if args.resume:
+        result = train(None, args.resume, resume=True, progress=not args.no_progress)
+        out = Path(args.resume)
+    else:
+        if not args.out:
+            print("chpo train: --out DIR is required (or --resume DIR)", file=sys.stderr)
+            return 2
+        try:
+            config = _config_from_args(args)
+        except ValueError as err:
+            print(f"chpo train: {err}", file=sys.stderr)
+            return 2
+        result = train(config, args.out, progress=not args.no_progress)
+        out = Path(args.out)
+    if "eval" in result:
+        _print_eval(result["eval"])
+    print(f"run folder: {out}")
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from chpo_core.checkpoint import load_checkpoint, load_policy
+    from chpo_core.config import TrainConfig
+    from chpo_core.evaluation import evaluate
+    from chpo_core.tasks import make_task
+
+    state = load_checkpoint(Path(args.run) / "checkpoint.pt")
+    config = TrainConfig.from_dict(state["config"])
+    model = load_policy(state)
+    task = make_task(config.task, **config.task_kwargs())
+    summary, batch = evaluate(model, task, args.episodes, seed=args.seed,
+                              stochastic=args.stochastic, cost_limits=config.cost_limits,
+                              record=bool(args.render))
+    summary.update(task=config.task, algo=config.algo, run=str(args.run))
+    _print_eval(summary)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(summary, indent=2))
+    if args.render:
+        from chpo_core.render import plot_trajectory
+
+        for i in range(min(args.episodes, 10)):
+            title = (f"{config.algo} on {config.task}, eval episode {i}: return "
+                     f"{batch.returns[i]:.2f}, cost {batch.costs[i].sum():.1f}")
+            plot_trajectory(batch.scenes[i], batch.positions[i],
+                            Path(args.render) / f"episode{i}.png", title=title,
+                            footprints=batch.footprints[i] if batch.footprints else None)
+    return 0
+
+
+def _print_eval(summary: dict[str, Any]) -> None:
+    print(f"eval over {summary['episodes']} episodes "
+          f"({'deterministic' if summary['deterministic'] else 'stochastic'}): "
+          f"reward {summary['reward_mean']:.3f} ± {summary['reward_std']:.3f}, "
+          f"cost {summary['cost_mean']:.3f} ± {summary['cost_std']:.3f} "
+          f"(limit {summary.get('cost_limit')}), success {summary['success_rate']:.2f}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.command == "train":
+        return _train(args)
+    return _eval(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

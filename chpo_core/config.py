@@ -1,0 +1,176 @@
+"""One configuration dataclass for training, documented field by field.
+
+The docstring under each field is its ``--help`` text (``chpo train --help``) and its ROS
+parameter description, so they never drift apart. ``None`` means "the per-task default of
+the paper" (:data:`TASK_DEFAULTS`), resolved by :meth:`TrainConfig.resolved`.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import math
+from dataclasses import dataclass, field
+from functools import cache
+from typing import Any
+
+from chpo_core.tasks import TASK_NAMES
+
+ALGOS = ("chpo", "hpo")
+
+TASK_DEFAULTS: dict[str, dict[str, Any]] = {
+    # Table 2: minibatch 320 for Moving/Sliding, 64 for HardMove/Parking.
+    "moving": {"minibatch_size": 320, "total_steps": 1_000_000},
+    "sliding": {"minibatch_size": 320, "total_steps": 1_000_000},
+    "hardmove": {"minibatch_size": 64, "total_steps": 300_000},
+    "parking": {"minibatch_size": 64, "total_steps": 300_000},
+}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that defines a training run (saved as ``config.json`` in the run folder)."""
+
+    task: str = "moving"
+    """Task name: moving, sliding, hardmove or parking."""
+    num_zones: int = 4
+    """Danger zones (Moving, Sliding, HardMove); 0 is the reference task."""
+    cost_mode: str = "entry"
+    """Zone cost: 'entry' (1 per zone entered, the paper) or 'inside' (1 per step in a zone)."""
+    zone_layout: str = "uniform"
+    """Zone placement: 'uniform' (the paper's Table 1) or 'blocking' (one zone on the path)."""
+    num_actuators: int = 4
+    """HardMove's n (K = 2^n discrete actions)."""
+    speed_limit: float | None = None
+    """Moving/Sliding: add a second cost signal, 1 per step faster than this (None: off)."""
+    algo: str = "chpo"
+    """Algorithm: 'chpo' or 'hpo' (CHPO without the constraint module)."""
+    cost_limits: tuple[float, ...] = (1.0,)
+    """Limit on the mean undiscounted episodic cost, one per cost signal (the paper: 1, 1.5, 2)."""
+    seed: int = 0
+    """Training seed (env i of the rollout is seeded 1000 * seed + i)."""
+    total_steps: int | None = None
+    """Env steps to train for (None: per-task default)."""
+    num_envs: int = 16
+    """Vectorised envs collecting each rollout."""
+    rollout_steps: int = 200
+    """Steps per env per epoch (16 x 200 = 3200, DI-engine's HPPO rollout)."""
+    update_epochs: int = 10
+    """Passes over each rollout (DI-engine: 10)."""
+    minibatch_size: int | None = None
+    """Minibatch size (None: Table 2's per-task value, 320 or 64)."""
+    learning_rate: float = 3e-4
+    """Adam learning rate of every network (Table 2)."""
+    gamma: float = 0.99
+    """Discount factor (Table 2)."""
+    gae_lambda: float = 1.0
+    """GAE lambda of the reward and cost advantages (1.0 = the paper's T-step return)."""
+    clip_ratio: float = 0.2
+    """PPO clip ratio of both surrogates (Table 2)."""
+    max_grad_norm: float = 0.5
+    """Gradient-norm clip, applied to the actors and the critics separately (DI-engine)."""
+    value_coef: float = 0.5
+    """Weight of the critics' regression loss."""
+    entropy_coef: float = 0.001
+    """Entropy bonus weight (DI-engine's HPPO on these tasks: 0.001 to 0.03)."""
+    normalize_advantages: bool = True
+    """Normalise the advantage of each minibatch (DI-engine's adv_norm)."""
+    normalize_obs: bool = True
+    """Running mean/std observation normalisation (frozen within an epoch)."""
+    log_std_init: float = math.log(0.3)
+    """Initial log-std of the continuous actor (learned, state-independent)."""
+    switch_margin: float = 0.0
+    """eta: a reward update needs every cost estimate <= limit + eta (Algorithm 1)."""
+    cost_min_episodes: int = 10
+    """Fewest episodes of the current epoch for the cost estimate; else a window is used."""
+    cost_window: int = 20
+    """Size of the fallback window of most recent completed episodes."""
+    torch_threads: int = 2
+    """Threads for torch (results are reproducible for a fixed value)."""
+    checkpoint_every: int = 20
+    """Save a resumable checkpoint every this many epochs (and at the end)."""
+    eval_episodes: int = 40
+    """Episodes of the final held-out evaluation."""
+    extra: dict[str, Any] = field(default_factory=dict)
+    """Free-form notes saved with the run (not used by training)."""
+
+    def __post_init__(self) -> None:
+        if self.task not in TASK_NAMES:
+            raise ValueError(f"task must be one of {TASK_NAMES}, got {self.task!r}")
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
+        object.__setattr__(self, "cost_limits", tuple(float(c) for c in self.cost_limits))
+        if any(c < 0 or not math.isfinite(c) for c in self.cost_limits):
+            raise ValueError(f"cost_limits must be finite and >= 0, got {self.cost_limits}")
+        for name in ("num_envs", "rollout_steps", "update_epochs", "torch_threads",
+                     "checkpoint_every", "cost_min_episodes", "cost_window"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 < self.gamma <= 1:
+            raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
+        if not 0 <= self.gae_lambda <= 1:
+            raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda}")
+        if not 0 < self.clip_ratio < 1:
+            raise ValueError(f"clip_ratio must be in (0, 1), got {self.clip_ratio}")
+        if self.learning_rate <= 0:
+            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
+        if self.minibatch_size is not None and not (
+            1 <= self.minibatch_size <= self.num_envs * self.rollout_steps
+        ):
+            raise ValueError(f"minibatch_size must be in [1, num_envs * rollout_steps], "
+                             f"got {self.minibatch_size}")
+        if self.total_steps is not None and self.total_steps < 1:
+            raise ValueError(f"total_steps must be >= 1, got {self.total_steps}")
+
+    def resolved(self) -> TrainConfig:
+        """This config with ``None`` fields replaced by the task's defaults."""
+        defaults = TASK_DEFAULTS[self.task]
+        changes = {k: v for k, v in defaults.items() if getattr(self, k) is None}
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def steps_per_epoch(self) -> int:
+        return self.num_envs * self.rollout_steps
+
+    def task_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of :func:`chpo_core.tasks.make_task` for this run's task."""
+        if self.task == "parking":
+            return {}
+        kwargs: dict[str, Any] = {"num_zones": self.num_zones, "cost_mode": self.cost_mode,
+                                  "zone_layout": self.zone_layout}
+        if self.task == "hardmove":
+            kwargs["num_actuators"] = self.num_actuators
+        elif self.speed_limit is not None:
+            kwargs["speed_limit"] = self.speed_limit
+        return kwargs
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["cost_limits"] = list(self.cost_limits)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown config fields: {sorted(unknown)}")
+        d = dict(d)
+        if "cost_limits" in d:
+            d["cost_limits"] = tuple(d["cost_limits"])
+        return cls(**d)
+
+
+@cache
+def field_docs(cls: type = TrainConfig) -> dict[str, str]:
+    """The docstring written under each field of a dataclass (its help text)."""
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs: dict[str, str] = {}
+    for node, nxt in zip(body, body[1:], strict=False):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)):
+            docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs

@@ -1,0 +1,55 @@
+"""Held-out evaluation of a trained policy (ALGORITHMS.md, "Evaluation protocol").
+
+Episode ``i`` of an evaluation with seed ``s`` is a fresh env seeded
+``EVAL_SEED_BASE + 1000 s + i``, disjoint from every training env seed (``1000 s' + i'``
+with ``i' < 1000``). Actions are deterministic by default (argmax discrete, mean
+parameters); ``stochastic=True`` samples instead.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from chpo_core.policy import HybridActorCritic
+from chpo_core.rollout import BatchPolicy, EpisodeBatch, run_episodes
+from chpo_core.tasks import HybridTask, HybridVectorEnv
+
+EVAL_SEED_BASE = 1_000_000
+
+
+def eval_seed(seed: int) -> int:
+    return EVAL_SEED_BASE + 1000 * seed
+
+
+def policy_adapter(model: HybridActorCritic, stochastic: bool = False,
+                   seed: int = 0) -> BatchPolicy:
+    """A :data:`~chpo_core.rollout.BatchPolicy` acting with ``model``."""
+    generator = torch.Generator().manual_seed(seed)
+
+    def act(obs: np.ndarray, env: HybridVectorEnv[Any], index: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray]:
+        out = model.act(obs, deterministic=not stochastic, generator=generator)
+        return out.k, out.p.astype(np.float64)
+
+    return act
+
+
+def evaluate(model: HybridActorCritic, task: HybridTask[Any], episodes: int = 40,
+             seed: int = 0, stochastic: bool = False, cost_limits: Any = None,
+             record: bool = False) -> tuple[dict[str, Any], EpisodeBatch]:
+    """Run ``episodes`` held-out episodes; returns the summary dict and the episodes."""
+    batch = run_episodes(task, policy_adapter(model, stochastic, seed), episodes,
+                         seed=eval_seed(seed), record=record)
+    summary: dict[str, Any] = batch.summary()
+    summary["deterministic"] = not stochastic
+    summary["eval_seed"] = eval_seed(seed)
+    if cost_limits is not None:
+        limits = [float(c) for c in np.atleast_1d(cost_limits)]
+        per_signal = batch.costs.mean(axis=0)
+        summary["cost_limit"] = limits[0] if len(limits) == 1 else limits
+        summary["cost_means"] = per_signal.tolist()
+        summary["constraint_satisfied"] = bool(np.all(per_signal <= np.asarray(limits)))
+    return summary, batch
