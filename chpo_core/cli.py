@@ -2,7 +2,8 @@
 
     chpo train --task moving --algo chpo --cost-limit 1.0 --seed 0 --out runs/moving
     chpo train --resume runs/moving
-    chpo eval --run runs/moving --episodes 40 --seed 1 --json eval.json [--stochastic] [--render DIR]
+    chpo eval --run runs/moving --episodes 40 --seed 1 --json eval.json [--stochastic]
+              [--render DIR]
 
 Every field of :class:`chpo_core.config.TrainConfig` is a ``chpo train`` flag, its help
 text being the field's docstring.

@@ -13,6 +13,7 @@ import inspect
 import math
 from dataclasses import dataclass, field
 from functools import cache
+from itertools import pairwise
 from typing import Any
 
 from chpo_core.tasks import TASK_NAMES
@@ -21,8 +22,8 @@ ALGOS = ("chpo", "hpo")
 
 TASK_DEFAULTS: dict[str, dict[str, Any]] = {
     # Table 2: minibatch 320 for Moving/Sliding, 64 for HardMove/Parking.
-    "moving": {"minibatch_size": 320, "total_steps": 1_000_000},
-    "sliding": {"minibatch_size": 320, "total_steps": 1_000_000},
+    "moving": {"minibatch_size": 320, "total_steps": 2_000_000},
+    "sliding": {"minibatch_size": 320, "total_steps": 2_000_000},
     "hardmove": {"minibatch_size": 64, "total_steps": 300_000},
     "parking": {"minibatch_size": 64, "total_steps": 300_000},
 }
@@ -100,7 +101,11 @@ class TrainConfig:
             raise ValueError(f"task must be one of {TASK_NAMES}, got {self.task!r}")
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
-        object.__setattr__(self, "cost_limits", tuple(float(c) for c in self.cost_limits))
+        limits = self.cost_limits
+        if isinstance(limits, (int, float)):
+            raise ValueError(
+                f"cost_limits must be a sequence (one per cost signal), got {limits!r}")
+        object.__setattr__(self, "cost_limits", tuple(float(c) for c in limits))
         if any(c < 0 or not math.isfinite(c) for c in self.cost_limits):
             raise ValueError(f"cost_limits must be finite and >= 0, got {self.cost_limits}")
         for name in ("num_envs", "rollout_steps", "update_epochs", "torch_threads",
@@ -115,6 +120,24 @@ class TrainConfig:
             raise ValueError(f"clip_ratio must be in (0, 1), got {self.clip_ratio}")
         if self.learning_rate <= 0:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
+        if not self.max_grad_norm > 0:
+            raise ValueError(f"max_grad_norm must be > 0, got {self.max_grad_norm}")
+        for name in ("value_coef", "entropy_coef"):
+            value = getattr(self, name)
+            if not (value >= 0 and math.isfinite(value)):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        if not math.isfinite(self.switch_margin):
+            raise ValueError(f"switch_margin must be finite, got {self.switch_margin}")
+        if self.eval_episodes < 1:
+            raise ValueError(f"eval_episodes must be >= 1, got {self.eval_episodes}")
+        if self.speed_limit is not None and self.task not in ("moving", "sliding"):
+            raise ValueError(f"speed_limit applies to moving and sliding only, got task "
+                             f"{self.task!r}")
+        # The task's own checks (num_zones, cost_mode, zone_layout, num_actuators) now,
+        # not when training starts.
+        from chpo_core.tasks import make_task
+
+        make_task(self.task, **self.task_kwargs())
         if self.minibatch_size is not None and not (
             1 <= self.minibatch_size <= self.num_envs * self.rollout_steps
         ):
@@ -127,6 +150,9 @@ class TrainConfig:
         """This config with ``None`` fields replaced by the task's defaults."""
         defaults = TASK_DEFAULTS[self.task]
         changes = {k: v for k, v in defaults.items() if getattr(self, k) is None}
+        if "minibatch_size" in changes:
+            # A rollout smaller than the paper's minibatch is one minibatch.
+            changes["minibatch_size"] = min(changes["minibatch_size"], self.steps_per_epoch)
         return dataclasses.replace(self, **changes)
 
     @property
@@ -168,7 +194,7 @@ def field_docs(cls: type = TrainConfig) -> dict[str, str]:
     tree = ast.parse(inspect.getsource(cls))
     body = tree.body[0].body  # type: ignore[attr-defined]
     docs: dict[str, str] = {}
-    for node, nxt in zip(body, body[1:], strict=False):
+    for node, nxt in pairwise(body):
         if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
                 and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
                 and isinstance(nxt.value.value, str)):

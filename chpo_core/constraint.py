@@ -53,7 +53,8 @@ class EpisodicCostEstimator:
         return CostEstimate(np.full(self.num_costs, np.nan), 0, "none")
 
     def state_dict(self) -> dict:
-        return {"recent": [r.tolist() for r in self.recent], "epoch": [r.tolist() for r in self.epoch]}
+        return {"recent": [r.tolist() for r in self.recent],
+                "epoch": [r.tolist() for r in self.epoch]}
 
     def load_state_dict(self, state: dict) -> None:
         self.recent.clear()

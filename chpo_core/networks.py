@@ -12,7 +12,8 @@ networks, only faster (measured: 1.6-1.8x per minibatch on this machine's 2 core
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from itertools import pairwise
 
 import numpy as np
 import torch
@@ -40,7 +41,7 @@ class EnsembleMLP(nn.Module):
         sizes = [in_dim, *hidden, max(out_dims)]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
-        for layer, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        for layer, (fan_in, fan_out) in enumerate(pairwise(sizes)):
             last = layer == len(sizes) - 2
             w = torch.empty(num, fan_in, fan_out)
             for e in range(num):
@@ -73,7 +74,7 @@ class EnsembleMLP(nn.Module):
         return total.sqrt()
 
     def clip_member_grads(
-        self, max_norm: float, extra: dict[int, Sequence[torch.Tensor]] | None = None
+        self, max_norm: float, extra: Mapping[int, Sequence[torch.Tensor]] | None = None
     ) -> torch.Tensor:
         """Clip each member's gradient norm to ``max_norm``, as if each were its own network
         clipped by ``clip_grad_norm_``. ``extra[e]`` lists parameters outside the ensemble
@@ -104,6 +105,10 @@ class ObsNormalizer(nn.Module):
     observations after the update, so the learner and a ROS policy node normalise any
     transition exactly as the policy that collected it did.
     """
+
+    mean: torch.Tensor
+    var: torch.Tensor
+    count: torch.Tensor
 
     def __init__(self, obs_dim: int, clip: float = 10.0, enabled: bool = True):
         super().__init__()

@@ -51,6 +51,8 @@ class HybridActorCritic(nn.Module):
     """Discrete actor, continuous actor (``tanh`` mean, learned log-std), reward critic and
     one cost critic per cost signal, all ``obs_dim -> 256 -> 128 -> 64 -> 64 -> 64 -> out``."""
 
+    param_mask: torch.Tensor
+
     def __init__(self, obs_dim: int, num_discrete: int, num_params: int, num_costs: int,
                  param_mask: np.ndarray, hidden: Sequence[int] = HIDDEN_SIZES,
                  log_std_init: float = LOG_STD_INIT, normalize_obs: bool = True):
