@@ -27,10 +27,15 @@ def plot_curves(progress: str | Path, out: str | Path, cost_limits: Sequence[flo
     def series(key: str) -> np.ndarray:
         values = np.array([float(r[key]) if r.get(key) not in (None, "") else np.nan
                            for r in rows])
-        if smooth > 1 and len(values) >= smooth:
-            kernel = np.ones(smooth) / smooth
-            filled = np.where(np.isnan(values), np.nanmean(values), values)
-            values = np.convolve(filled, kernel, mode="same")
+        if smooth > 1 and len(values) > 1:
+            # Trailing mean over the last `smooth` epochs (fewer at the start), NaN-aware.
+            valid = ~np.isnan(values)
+            csum = np.concatenate([[0.0], np.cumsum(np.where(valid, values, 0.0))])
+            ccount = np.concatenate([[0], np.cumsum(valid)])
+            hi = np.arange(1, len(values) + 1)
+            lo = np.maximum(0, hi - smooth)
+            count = ccount[hi] - ccount[lo]
+            values = np.where(count > 0, (csum[hi] - csum[lo]) / np.maximum(count, 1), np.nan)
         return values
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))

@@ -30,7 +30,7 @@ from chpo_core.checkpoint import load_checkpoint, save_checkpoint
 from chpo_core.config import TrainConfig
 from chpo_core.evaluation import evaluate
 
-TIME_COLUMNS = ("time/elapsed", "time/steps_per_second")
+TIME_COLUMNS = ("time/elapsed", "time/steps_per_second", "time/rollout_s", "time/update_s")
 """Wall-clock columns (the only ones that differ between identical runs)."""
 
 

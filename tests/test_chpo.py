@@ -51,7 +51,9 @@ def assert_rows_equal(rows_a, rows_b):
     assert len(rows_a) == len(rows_b)
     for ra, rb in zip(rows_a, rows_b, strict=True):
         assert ra.keys() == rb.keys()
-        diff = {k: (ra[k], rb[k]) for k in ra if not same_value(ra[k], rb[k])}
+        # Wall-clock columns (time/...) are the only ones allowed to differ.
+        diff = {k: (ra[k], rb[k]) for k in ra
+                if not k.startswith("time/") and not same_value(ra[k], rb[k])}
         assert not diff
 
 
@@ -122,7 +124,8 @@ def test_same_config_is_bit_identical_and_seed_matters():
     rows_c = [c.train_epoch() for _ in range(3)]
     state_a, state_c = model_state(a), model_state(c)
     assert any(not torch.equal(state_a[k], state_c[k]) for k in state_a)
-    assert any(not same_value(x[k], y[k]) for x, y in zip(rows_a, rows_c, strict=True) for k in x)
+    assert any(not same_value(x[k], y[k]) for x, y in zip(rows_a, rows_c, strict=True)
+               for k in x if not k.startswith("time/"))
 
 
 # ---------------------------------------------------------------------------------- critics

@@ -33,6 +33,7 @@ task, observation normalisation frozen within an epoch, advantages computed once
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from typing import Any
 
@@ -203,12 +204,15 @@ class CHPO:
     # -- one epoch ---------------------------------------------------------------------------------
     def train_epoch(self) -> dict[str, Any]:
         """Collect, check the constraint, update; return the epoch's ``progress.csv`` row."""
+        started = time.perf_counter()
         self.cost_estimator.start_epoch()
         batch, stats = self.collect_rollout()
+        collected = time.perf_counter()
         estimate = self.cost_estimator.estimate()
         branch = self.choose_branch(estimate.mean_cost)
         losses = self.update(batch, branch)
         self.model.normalizer.update(batch.obs)
+        updated = time.perf_counter()
         self.epoch += 1
         self.cost_updates += int(branch.cost_update)
         row: dict[str, Any] = {
@@ -231,6 +235,8 @@ class CHPO:
             row[f"switch/cost_limit{suffix}"] = float(self.cost_limits[i])
         row.update(losses)
         row["losses/log_std_mean"] = float(self.model.log_std.detach().mean())
+        row["time/rollout_s"] = collected - started
+        row["time/update_s"] = updated - collected
         return row
 
     # -- acting ------------------------------------------------------------------------------------
