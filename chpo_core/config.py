@@ -83,6 +83,9 @@ class TrainConfig:
     """Initial log-std of the continuous actor (learned, state-independent)."""
     switch_margin: float = 0.0
     """eta: a reward update needs every cost estimate <= limit + eta (Algorithm 1)."""
+    cost_step_reward_weight: float = 0.0
+    """Option (not in the paper; 0 = Eq. 13): a cost update uses the advantage
+    norm(-A_c) + w norm(A_r), so it lowers cost without discarding reward."""
     cost_min_episodes: int = 10
     """Fewest episodes of the current epoch for the cost estimate; else a window is used."""
     cost_window: int = 20
@@ -122,7 +125,7 @@ class TrainConfig:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
         if not self.max_grad_norm > 0:
             raise ValueError(f"max_grad_norm must be > 0, got {self.max_grad_norm}")
-        for name in ("value_coef", "entropy_coef"):
+        for name in ("value_coef", "entropy_coef", "cost_step_reward_weight"):
             value = getattr(self, name)
             if not (value >= 0 and math.isfinite(value)):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")

@@ -181,6 +181,24 @@ def test_cost_branch_uses_negated_cost_advantage():
         assert not any(members_changed(member_slices(reward, member), member_slices(pos, member)))
 
 
+def test_cost_step_reward_weight_mixes_reward_into_cost_updates_only():
+    # Option cost_step_reward_weight = w: a cost update uses norm(-A_c) + w norm(A_r). With
+    # A_c := -A_r and w = 1 that is 2 norm(A_r): the same direction as the reward update but
+    # a different step; reward updates ignore w entirely.
+    cfg, mixed_cfg = tiny("hardmove"), tiny("hardmove", cost_step_reward_weight=1.0)
+    plain_cost, mixed_cost = CHPO(cfg), CHPO(mixed_cfg)
+    plain_reward, mixed_reward = CHPO(cfg), CHPO(mixed_cfg)
+    batches = [collect(a) for a in (plain_cost, mixed_cost, plain_reward, mixed_reward)]
+    flipped = batches[0]._replace(advantages_costs=-batches[0].advantages_reward[:, None])
+    plain_cost.update(flipped, Branch(True, 0))
+    mixed_cost.update(flipped, Branch(True, 0))
+    plain_reward.update(batches[2], Branch(False, -1))
+    mixed_reward.update(batches[3], Branch(False, -1))
+    assert_states_equal(model_state(plain_reward), model_state(mixed_reward))
+    assert any(members_changed(member_slices(plain_cost, DISCRETE_ACTOR),
+                               member_slices(mixed_cost, DISCRETE_ACTOR)))
+
+
 # ---------------------------------------------------------------------------------- HPO vs CHPO
 def run_rows(cfg: TrainConfig, epochs: int) -> list[dict]:
     algo = CHPO(cfg)

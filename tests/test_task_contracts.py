@@ -154,8 +154,14 @@ def test_autoreset_contract(name, kwargs):
     seen_end = False
     for _ in range(400):
         before_len = env._episode_length.copy()
+        previous = env.state
+        snapshot = [np.copy(f) for f in previous]
         out = env.step(*random_actions(env.spec, 16, rng))
         done = out.info["done"]
+        # The returned observation is the observation of the state the env now holds (a
+        # reset must not be half-applied), and stepping leaves the previous state intact.
+        assert np.array_equal(task.observe(env.state, np.float32), out.obs)
+        assert all(np.array_equal(a, b) for a, b in zip(previous, snapshot, strict=True))
         assert np.array_equal(done, out.terminated | out.truncated)
         assert np.array_equal(out.obs[~done], out.info["final_obs"][~done])
         if done.any():

@@ -151,11 +151,13 @@ class CHPO:
         p = torch.as_tensor(batch.p)
         old_log_d = torch.as_tensor(batch.log_prob_discrete, dtype=torch.float32)
         old_log_c = torch.as_tensor(batch.log_prob_continuous, dtype=torch.float32)
+        adv_reward = torch.as_tensor(batch.advantages_reward, dtype=torch.float32)
         if branch.cost_update:  # Eq. 13: minimise the cost surrogate = maximise with -A_c
             adv = torch.as_tensor(-batch.advantages_costs[:, branch.cost_index],
                                   dtype=torch.float32)
         else:  # Eq. 12
-            adv = torch.as_tensor(batch.advantages_reward, dtype=torch.float32)
+            adv = adv_reward
+        reward_weight = cfg.cost_step_reward_weight if branch.cost_update else 0.0
         ret_r = torch.as_tensor(batch.returns_reward, dtype=torch.float32)
         ret_c = torch.as_tensor(batch.returns_costs, dtype=torch.float32)
         size = len(batch.obs)
@@ -171,6 +173,9 @@ class CHPO:
                 dist, v_r, v_c = self.model(obs[idx])
                 log_d, log_c = dist.log_prob(k[idx], p[idx])
                 a = normalize(adv[idx]) if cfg.normalize_advantages else adv[idx]
+                if reward_weight:  # the documented option; the paper's Eq. 13 has none
+                    a = a + reward_weight * (normalize(adv_reward[idx])
+                                             if cfg.normalize_advantages else adv_reward[idx])
                 ratio_d, ratio_c = log_d - old_log_d[idx], log_c - old_log_c[idx]
                 loss_discrete = clipped_surrogate_loss(ratio_d, a, cfg.clip_ratio)
                 loss_continuous = clipped_surrogate_loss(ratio_c, a, cfg.clip_ratio)

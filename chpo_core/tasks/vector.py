@@ -43,13 +43,19 @@ class VectorStep(NamedTuple):
 def _scatter(state: StateT, index: np.ndarray, fresh: StateT, previous: StateT) -> StateT:
     """``state`` with envs ``index`` replaced by ``fresh``.
 
-    Arrays the step allocated are written in place; arrays it carried over unchanged from
-    ``previous`` (the target, the zones, ...) are copied first, so no earlier state changes.
+    Arrays the step allocated are written in place. An array is copied first when it was
+    carried over unchanged from ``previous`` (the target, the zones, ...: no earlier state
+    may change) or when it already appeared as an earlier field (a task may return one
+    array for two fields, e.g. Moving's ``phi`` is its ``theta``; writing the second
+    field's fresh values into it would overwrite the first's).
     """
+    carried = {id(old) for old in previous}
+    written: set[int] = set()
     fields = []
-    for field, new, old in zip(state, fresh, previous, strict=True):
-        if field is old:
+    for field, new in zip(state, fresh, strict=True):
+        if id(field) in carried or id(field) in written:
             field = field.copy()
+        written.add(id(field))
         field[index] = new
         fields.append(field)
     return type(state)(*fields)
