@@ -1,0 +1,265 @@
+"""The launcher's data: which nodes exist, how to start them, what "ready" means (no rclpy).
+
+A graph is a list of :class:`NodeSpec` (from a YAML file or the CLI) over ``num_envs`` env
+namespaces ``/env_0 .. /env_{N-1}``. A *per-env* node gets one instance per namespace; a
+global *env-aware* node (the recorder, the policy) gets one instance and the list of
+namespaces as its ``env_namespaces`` parameter. What the launcher knows about an executable
+(module to run, class for composed mode, topics it publishes and subscribes per env) is in
+:data:`NODE_KINDS`; a YAML entry can give all of it for any other executable.
+
+Extension point: ``chpo-policy`` and ``chpo-learner`` are listed with the topics ROS.md
+gives them; when their modules exist, fill in ``module`` and ``node_class`` and the launcher
+starts them like the others (until then asking for them fails with a clear message).
+
+YAML example (all keys optional except ``nodes``)::
+
+    num_envs: 2
+    exit_on: [sim]            # stop the graph once every instance of these has exited
+    ready_timeout: 30
+    env: {RMW_IMPLEMENTATION: rmw_fastrtps_cpp}
+    nodes:
+      - executable: chpo-recorder
+        params: {bag_path: runs/bags/demo}
+      - executable: chpo-sim
+        params: {task: moving, seed: 0, max_episodes: 1}   # env i gets seed + i
+      - name: responder
+        cmd: [python, tests/ros/responder.py]
+        class: tests/ros/responder.py:ResponderNode         # for --composed
+        per_env: true
+        publishes: [action]
+        subscribes: [task_spec, observation]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from chpo_ros.interfaces import (
+    ACTION,
+    OBSERVATION,
+    POLICY_UPDATE,
+    TASK_SPEC,
+    TRANSITION,
+)
+
+
+@dataclass(frozen=True)
+class NodeKind:
+    """Launcher defaults for one executable."""
+
+    default_name: str
+    module: str | None = None
+    """Run as ``python -m module`` (None: the executable from PATH)."""
+    node_class: str | None = None
+    """``module:Class`` for composed mode (None: processes only)."""
+    per_env: bool = False
+    env_aware: bool = False
+    """A global node that takes ``env_namespaces``."""
+    is_env: bool = False
+    """Serves an env (gets the start-up gate parameters and ``offset_params``)."""
+    publishes: tuple[str, ...] = ()
+    """Per-env topics (relative to each env namespace) the node publishes when ready."""
+    subscribes: tuple[str, ...] = ()
+    offset_params: tuple[str, ...] = ()
+    """Integer parameters that get ``+ env_index`` per instance (e.g. the seed)."""
+    stop_last: bool = False
+    """A sink (recorder, learner): stopped only after every other node has exited, so that
+    it receives everything they sent."""
+
+
+NODE_KINDS: dict[str, NodeKind] = {
+    "chpo-sim": NodeKind(
+        "sim", "sim_nodes.sim_node", "sim_nodes.sim_node:SimNode", per_env=True, is_env=True,
+        publishes=(TASK_SPEC, OBSERVATION), subscribes=(ACTION,), offset_params=("seed",)),
+    "chpo-gym-bridge": NodeKind(
+        "bridge", "sim_nodes.gym_bridge", "sim_nodes.gym_bridge:GymBridgeNode", per_env=True,
+        is_env=True, publishes=(TASK_SPEC, OBSERVATION), subscribes=(ACTION,),
+        offset_params=("seed",)),
+    "chpo-recorder": NodeKind(
+        "recorder", "chpo_ros.recorder", "chpo_ros.recorder:RecorderNode", env_aware=True,
+        subscribes=(TASK_SPEC, OBSERVATION, ACTION)),
+    # The contract of ROS.md; module / node_class are filled in when the nodes land.
+    "chpo-policy": NodeKind(
+        "policy", env_aware=True, publishes=(ACTION,),
+        subscribes=(TASK_SPEC, OBSERVATION, POLICY_UPDATE)),
+    "chpo-learner": NodeKind("learner", subscribes=(), stop_last=True),
+}
+"""Executables the launcher knows (see the module docstring)."""
+
+GLOBAL_TOPICS = (TRANSITION, POLICY_UPDATE)
+"""Topics of a global node's own namespace (not checked per env)."""
+
+
+@dataclass
+class NodeSpec:
+    """One entry of a graph (YAML keys are the field names; ``class`` = ``node_class``)."""
+
+    executable: str = ""
+    name: str = ""
+    cmd: list[str] | None = None
+    """Explicit command (``python`` is replaced by this interpreter)."""
+    node_class: str | None = None
+    per_env: bool | None = None
+    env_aware: bool | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+    publishes: list[str] | None = None
+    subscribes: list[str] | None = None
+    offset_params: list[str] | None = None
+    stop_last: bool | None = None
+    required: bool = True
+    """If it exits before the graph stops (and is not in ``exit_on``), everything stops."""
+
+    def kind(self) -> NodeKind:
+        return NODE_KINDS.get(self.executable, NodeKind(self.name or "node"))
+
+    def resolved(self) -> NodeSpec:
+        """This spec with the kind's defaults filled in."""
+        kind = self.kind()
+        if not self.executable and not self.cmd:
+            raise ValueError("a graph node needs `executable` or `cmd`")
+        return dataclasses.replace(
+            self,
+            name=self.name or kind.default_name,
+            node_class=self.node_class or kind.node_class,
+            per_env=kind.per_env if self.per_env is None else self.per_env,
+            env_aware=kind.env_aware if self.env_aware is None else self.env_aware,
+            publishes=list(kind.publishes if self.publishes is None else self.publishes),
+            subscribes=list(kind.subscribes if self.subscribes is None else self.subscribes),
+            offset_params=list(kind.offset_params if self.offset_params is None
+                               else self.offset_params),
+            stop_last=kind.stop_last if self.stop_last is None else self.stop_last,
+        )
+
+
+@dataclass
+class Instance:
+    """One node to start: a spec in one namespace with its final parameters."""
+
+    spec: NodeSpec
+    name: str
+    namespace: str
+    params: dict[str, Any]
+    envs: list[str]
+    """Env namespaces this instance serves or listens to."""
+
+    @property
+    def label(self) -> str:
+        return f"{self.namespace.strip('/')}/{self.name}".lstrip("/")
+
+    @property
+    def fqn(self) -> str:
+        return f"{self.namespace.rstrip('/')}/{self.name}"
+
+
+@dataclass
+class GraphSpec:
+    """A whole graph (see the module docstring)."""
+
+    nodes: list[NodeSpec]
+    num_envs: int = 1
+    namespace_prefix: str = "/env_"
+    exit_on: list[str] = field(default_factory=list)
+    ready_timeout: float = 60.0
+    stop_timeout: float = 10.0
+    env: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {self.num_envs}")
+        if not self.namespace_prefix.startswith("/"):
+            raise ValueError(f"namespace_prefix must start with '/', got {self.namespace_prefix}")
+        self.nodes = [n.resolved() for n in self.nodes]
+        names = [n.name for n in self.nodes]
+        if len(set(names)) != len(names):
+            raise ValueError(f"node names must be unique, got {names}")
+        unknown = set(self.exit_on) - set(names)
+        if unknown:
+            raise ValueError(f"exit_on names unknown nodes {sorted(unknown)} (nodes: {names})")
+
+    @property
+    def env_namespaces(self) -> list[str]:
+        return [f"{self.namespace_prefix}{i}" for i in range(self.num_envs)]
+
+    def instances(self) -> list[Instance]:
+        """Every node to start, in order, with gate parameters and per-env offsets applied."""
+        envs = self.env_namespaces
+        out = []
+        for spec in self.nodes:
+            kind = spec.kind()
+            if spec.per_env:
+                for i, ns in enumerate(envs):
+                    params = dict(spec.params)
+                    for name in spec.offset_params or ():
+                        if name in params and isinstance(params[name], int) and params[name] >= 0:
+                            params[name] += i
+                    if kind.is_env:
+                        params.setdefault("wait_for_subscribers",
+                                          self._count(ns, OBSERVATION, "subscribes"))
+                        params.setdefault("wait_for_action_publishers",
+                                          self._count(ns, ACTION, "publishes"))
+                    self._action_gate(spec, params, [ns])
+                    out.append(Instance(spec, spec.name, ns, params, [ns]))
+            else:
+                params = dict(spec.params)
+                if spec.env_aware:
+                    params.setdefault("env_namespaces", list(envs))
+                served = list(params.get("env_namespaces", envs)) if spec.env_aware else []
+                self._action_gate(spec, params, served)
+                out.append(Instance(spec, spec.name, "", params, served))
+        return out
+
+    def _action_gate(self, spec: NodeSpec, params: dict[str, Any], envs: list[str]) -> None:
+        """A node answering observations waits until its action publisher has matched every
+        subscriber of ``action`` (the sim *and* the recorder) before its first answer, or
+        the recorder could miss it: ``wait_for_action_subscribers``."""
+        if ACTION in (spec.publishes or []) and envs:
+            params.setdefault("wait_for_action_subscribers",
+                              max(self._count(ns, ACTION, "subscribes") for ns in envs))
+
+    def _count(self, ns: str, topic: str, direction: str) -> int:
+        """How many instances will have ``topic`` of env ``ns`` in ``direction``."""
+        n = 0
+        for spec in self.nodes:
+            if topic in (getattr(spec, direction) or []) and (spec.per_env or spec.env_aware):
+                envs = (spec.params.get("env_namespaces", self.env_namespaces)
+                        if spec.env_aware and not spec.per_env else [ns])
+                n += ns in envs
+        return n
+
+    def expected_endpoints(self, inst: Instance) -> tuple[set[str], set[str]]:
+        """Absolute ``(published, subscribed)`` topics that show ``inst`` is wired."""
+        pubs = {f"{ns}/{t}" for ns in inst.envs for t in inst.spec.publishes or ()
+                if t not in GLOBAL_TOPICS}
+        subs = {f"{ns}/{t}" for ns in inst.envs for t in inst.spec.subscribes or ()
+                if t not in GLOBAL_TOPICS}
+        return pubs, subs
+
+
+def load_graph(data: dict[str, Any] | str | Path) -> GraphSpec:
+    """A :class:`GraphSpec` from a YAML file path or an already parsed mapping."""
+    if not isinstance(data, dict):
+        import yaml
+
+        with open(data) as f:
+            data = yaml.safe_load(f) or {}
+    data = dict(data)
+    raw_nodes = data.pop("nodes", None)
+    if not isinstance(raw_nodes, list) or not raw_nodes:
+        raise ValueError("a graph needs a non-empty `nodes` list")
+    nodes = []
+    allowed = {f.name for f in dataclasses.fields(NodeSpec)}
+    for raw in raw_nodes:
+        raw = dict(raw)
+        if "class" in raw:
+            raw["node_class"] = raw.pop("class")
+        bad = set(raw) - allowed
+        if bad:
+            raise ValueError(f"unknown node keys {sorted(bad)} (allowed: {sorted(allowed)})")
+        nodes.append(NodeSpec(**raw))
+    bad = set(data) - {f.name for f in dataclasses.fields(GraphSpec)}
+    if bad:
+        raise ValueError(f"unknown graph keys {sorted(bad)}")
+    return GraphSpec(nodes=nodes, **data)

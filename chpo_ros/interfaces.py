@@ -1,0 +1,46 @@
+"""Topic names and the QoS profile of every role (ROS.md, "Conventions"; docs/ros.md).
+
+Names are *relative*, so one sim per namespace gives ``/env_0/observation``, ... Every
+publisher and subscription is created with :data:`QOS_OVERRIDES`, so a profile can be changed
+per topic at start-up with the standard ROS 2 parameters, e.g.
+``--ros-args -p qos_overrides./env_0/observation.subscription.depth:=100``.
+"""
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions, QoSPolicyKind
+
+# ----------------------------------------------------------------------------- topics
+TASK_SPEC = "task_spec"
+OBSERVATION = "observation"
+ACTION = "action"
+TRANSITION = "transition"
+POLICY_UPDATE = "policy_update"
+RESET_SERVICE = "reset_task"
+
+# ----------------------------------------------------------------------------- QoS
+LATCHED = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+"""TaskSpec and PolicyUpdate: the last message reaches late joiners."""
+
+CONTROL = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+"""Observation and HybridAction: reliable (lockstep loses no step), volatile (no stale
+observation is ever answered from a cache), shallow (a lockstep sim has one in flight)."""
+
+TRANSITIONS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+"""Recorded transitions: reliable and deep, so a slow learner loses nothing."""
+
+QOS_OVERRIDES = QoSOverridingOptions(
+    policy_kinds=(QoSPolicyKind.HISTORY, QoSPolicyKind.DEPTH, QoSPolicyKind.RELIABILITY,
+                  QoSPolicyKind.DURABILITY),
+)
+"""Parameters ``qos_overrides.<topic>.<publisher|subscription>.<policy>`` (read-only)."""

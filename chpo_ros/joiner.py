@@ -1,0 +1,199 @@
+"""Pairing observations and actions into transitions by ``(episode_id, step_id)`` (no rclpy).
+
+The recorder receives ``Observation(e, k)``, ``HybridAction(e, k)`` and ``Observation(e, k+1)``
+on two topics, so in any order. Step ``(e, k)`` is complete when both observations are in
+and either the action is in or ``Observation(e, k+1).fallback_applied`` says the sim applied
+its fallback instead (then any policy action for that step is *superseded*).
+
+Nothing is dropped silently; :class:`JoinStats` counts
+
+* ``unpaired_observations``: non-terminal observations whose step never completed, purged
+  once their episode is two episodes old (e.g. an episode cut by ``reset_task``);
+* ``unpaired_actions``: actions that never met their observation pair (an answer to a
+  terminal observation or to a purged step, ids ahead of every observation, ...);
+* ``superseded_actions``: policy actions for steps where the fallback was applied;
+* ``duplicates``: a second observation or action with the same ids (of two actions with
+  the same ids the first is kept, unless it arrived before its observation and the second
+  after: the sim ignores an action whose observation it has not published yet);
+* ``open_at_close``: steps still waiting at :meth:`close` (normally the last observation).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any
+
+Key = tuple[int, int]
+Joined = tuple[Any, Any, Any]
+"""``(observation k, action k or None for the fallback, observation k + 1)`` messages."""
+
+
+@dataclass
+class JoinStats:
+    transitions: int = 0
+    fallback_transitions: int = 0
+    unpaired_observations: int = 0
+    unpaired_actions: int = 0
+    superseded_actions: int = 0
+    duplicates: int = 0
+    open_at_close: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+def _done(msg: Any) -> bool:
+    return bool(msg.terminated or msg.truncated)
+
+
+class TransitionJoiner:
+    """Joins one env's messages (see the module docstring); thread-unsafe, like a callback."""
+
+    def __init__(self, *, max_pending: int = 10_000,
+                 on_unpaired: Callable[[str, Key], None] | None = None):
+        self.max_pending = max_pending
+        self.stats = JoinStats()
+        self._obs: dict[Key, Any] = {}
+        self._act: dict[Key, Any] = {}
+        self._act_early: dict[Key, bool] = {}
+        """Whether the action arrived before its observation."""
+        self._completed: dict[Key, bool] = {}
+        """Completed steps -> whether the fallback was applied."""
+        self._newest_episode = -1
+        self._on_unpaired = on_unpaired or (lambda kind, key: None)
+
+    # -- input ------------------------------------------------------------------------------
+    def add_observation(self, msg: Any) -> list[Joined]:
+        key = (int(msg.episode_id), int(msg.step_id))
+        if key in self._obs or key in self._completed:
+            self.stats.duplicates += 1
+            return []
+        if key[0] < self._newest_episode - 1:
+            self._unpaired("observation", key, msg)
+            return []
+        self._obs[key] = msg
+        self._note_episode(key[0])
+        out = []
+        if key[1] > 0:
+            out += self._try((key[0], key[1] - 1))
+        if not _done(msg):
+            out += self._try(key)
+        self._release(key)
+        self._bound()
+        return out
+
+    def add_action(self, msg: Any) -> list[Joined]:
+        key = (int(msg.episode_id), int(msg.step_id))
+        if key in self._completed:
+            if self._completed[key]:
+                self.stats.superseded_actions += 1
+            else:
+                self.stats.duplicates += 1
+            return []
+        early = key not in self._obs
+        if key in self._act:
+            # Keep the first, unless it came before its observation and this one after: the
+            # sim only takes an action once it has published the observation (an early one
+            # with these ids was a wrong-ids answer the sim ignored).
+            self.stats.duplicates += 1
+            if self._act_early.get(key) and not early:
+                self._act[key] = msg
+                self._act_early[key] = False
+            return []
+        plausible = (key[1] == 0 and key[0] >= self._newest_episode - 1) or any(
+            k in self._obs or k in self._completed for k in (key, (key[0], key[1] - 1)))
+        if not plausible:
+            # Ids ahead of every observation (the sim ignores such an action as wrong ids).
+            self.stats.unpaired_actions += 1
+            self._on_unpaired("action", key)
+            return []
+        self._act[key] = msg
+        self._act_early[key] = early
+        self._note_episode(key[0])
+        out = self._try(key)
+        self._bound()
+        return out
+
+    def close(self) -> JoinStats:
+        """Count what is still waiting (open steps, unmatched actions) and forget it."""
+        for key, msg in self._obs.items():
+            if not _done(msg) and key not in self._completed:
+                self.stats.open_at_close += 1
+        self.stats.unpaired_actions += len(self._act)
+        for key in self._act:
+            self._on_unpaired("action", key)
+        self._obs.clear()
+        self._act.clear()
+        self._act_early.clear()
+        self._completed.clear()
+        return self.stats
+
+    @property
+    def pending(self) -> int:
+        return len(self._obs) + len(self._act)
+
+    # -- internals --------------------------------------------------------------------------
+    def _try(self, key: Key) -> list[Joined]:
+        start = self._obs.get(key)
+        nxt = self._obs.get((key[0], key[1] + 1))
+        if start is None or nxt is None or key in self._completed or _done(start):
+            return []
+        if nxt.fallback_applied:
+            action = self._act.pop(key, None)
+            self._act_early.pop(key, None)
+            if action is not None:
+                self.stats.superseded_actions += 1
+            action = None
+            self.stats.fallback_transitions += 1
+        else:
+            action = self._act.pop(key, None)
+            self._act_early.pop(key, None)
+            if action is None:
+                return []
+        self._completed[key] = nxt.fallback_applied
+        self.stats.transitions += 1
+        self._release(key)
+        self._release((key[0], key[1] + 1))
+        return [(start, action, nxt)]
+
+    def _release(self, key: Key) -> None:
+        """Forget observation ``key`` once it has served as start and as next observation."""
+        msg = self._obs.get(key)
+        if msg is None:
+            return
+        as_start_done = _done(msg) or key in self._completed
+        as_next_done = key[1] == 0 or (key[0], key[1] - 1) in self._completed
+        if as_start_done and as_next_done:
+            del self._obs[key]
+
+    def _unpaired(self, kind: str, key: Key, msg: Any) -> None:
+        if kind == "observation" and (_done(msg) or key in self._completed):
+            return
+        self.stats.unpaired_observations += 1
+        self._on_unpaired(kind, key)
+
+    def _note_episode(self, episode: int) -> None:
+        if episode <= self._newest_episode:
+            return
+        self._newest_episode = episode
+        self._purge(lambda key: key[0] < episode - 1)
+
+    def _purge(self, old: Callable[[Key], bool]) -> None:
+        for key in [k for k in self._obs if old(k)]:
+            self._unpaired("observation", key, self._obs.pop(key))
+        for key in [k for k in self._act if old(k)]:
+            del self._act[key]
+            self._act_early.pop(key, None)
+            self.stats.unpaired_actions += 1
+            self._on_unpaired("action", key)
+        for key in [k for k in self._completed if old(k)]:
+            del self._completed[key]
+
+    def _bound(self) -> None:
+        """Keep at most ``max_pending`` waiting messages (the oldest go, counted)."""
+        excess = self.pending - self.max_pending
+        if excess > 0:
+            oldest = sorted({*self._obs, *self._act})[:excess]
+            cut = oldest[-1]
+            self._purge(lambda key: key <= cut)

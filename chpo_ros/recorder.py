@@ -1,0 +1,194 @@
+"""``chpo-recorder``: observations + actions -> sequence-numbered ``Transition``s, on a topic
+and in a crash-safe rosbag2 MCAP bag.
+
+    chpo-recorder --ros-args -p env_namespaces:="['/env_0', '/env_1']" -p bag_path:=runs/bag1
+
+For each env it waits for the latched ``task_spec`` (the fallback action and the shapes),
+then subscribes to ``observation`` and ``action`` and joins them by ``(episode_id,
+step_id)`` (:mod:`chpo_ros.joiner`). Every completed step is appended to the bag *before*
+it is published on ``transition`` (RELIABLE, KEEP_LAST 10000), so whatever a subscriber has
+received is on disk (see :mod:`chpo_ros.bag` for the exact crash guarantee). ``sequence``
+counts transitions from 0 across all envs of this recorder; a gap means a loss. The bag also
+holds each env's ``task_spec``. Unpaired messages are counted and logged (``JoinStats``).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from chpo_msgs.msg import HybridAction, Observation, Transition
+from chpo_msgs.msg import TaskSpec as TaskSpecMsg
+from rclpy.qos import QoSProfile
+
+from chpo_ros import interfaces as itf
+from chpo_ros.bag import BagWriter, type_name
+from chpo_ros.conversions import f32_field, join_transition, parse_task_spec
+from chpo_ros.joiner import TransitionJoiner
+from chpo_ros.params import declare_config, describe, option
+from chpo_ros.runtime import ChpoNode, main_for
+
+DRAIN_QUIET_S = 0.3
+"""On stop, keep recording until no message came for this long ..."""
+DRAIN_MAX_S = 5.0
+"""... or this long at most."""
+# Deeper than the sims' publishers: the recorder may lag a burst without losing a message.
+INPUT_QOS = QoSProfile(history=itf.CONTROL.history, depth=1000,
+                       reliability=itf.CONTROL.reliability, durability=itf.CONTROL.durability)
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """``chpo-recorder`` parameters."""
+
+    env_namespaces: tuple[str, ...] = option(
+        (), "Namespaces of the envs to record, e.g. ['/env_0', '/env_1']; empty: this "
+        "node's own namespace.")
+    bag_path: str = option("", "Bag folder to create (must not exist); empty: "
+                           "runs/bags/transitions_<date>_<time>_<pid>.")
+    record_bag: bool = option(True, "Write the MCAP bag (false: only publish transitions).")
+    flush_every: int = option(1, "Transitions per flushed MCAP chunk; a crash loses at most "
+                              "flush_every - 1 completed transitions.", low=1, high=1_000_000)
+    fsync: bool = option(False, "fsync the bag after every flush (survives power loss).")
+    max_pending: int = option(10_000, "Waiting observations + actions kept per env before "
+                              "the oldest are dropped (and counted).", low=10, high=10_000_000)
+    stats_period: float = option(10.0, "Seconds between statistics log lines (0: off).",
+                                 low=0.0, high=1e6)
+
+    def __post_init__(self) -> None:
+        for ns in self.env_namespaces:
+            if not ns.startswith("/"):
+                raise ValueError(f"parameter env_namespaces entries must be absolute, got {ns!r}")
+
+    def default_bag_path(self) -> Path:
+        return Path("runs") / "bags" / time.strftime(f"transitions_%Y%m%d_%H%M%S_{os.getpid()}")
+
+
+class _Env:
+    """What the recorder keeps per env."""
+
+    def __init__(self, name: str, joiner: TransitionJoiner):
+        self.name = name
+        self.joiner = joiner
+        self.fallback: tuple[int, Any] | None = None
+        self.spec_topic = ""
+        self.subscriptions: list[Any] = []
+
+
+class RecorderNode(ChpoNode):
+    """Joins and records the transitions of one or more envs (module docstring)."""
+
+    def __init__(self, node_name: str = "chpo_recorder", **kwargs: Any):
+        super().__init__(node_name, **kwargs)
+        self.cfg = declare_config(self, RecorderConfig)
+        cfg = self.cfg
+        self.sequence = 0
+        self.last_activity = time.monotonic()
+        self.transition_pub = self.create_publisher(
+            Transition, itf.TRANSITION, itf.TRANSITIONS, qos_overriding_options=itf.QOS_OVERRIDES)
+        self.transition_topic = self.transition_pub.topic_name
+        self.bag: BagWriter | None = None
+        if cfg.record_bag:
+            path = Path(cfg.bag_path) if cfg.bag_path else cfg.default_bag_path()
+            path.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                self.bag = BagWriter(path, flush_every=cfg.flush_every, fsync=cfg.fsync)
+            except Exception as err:  # rosbags' WriterError: the folder exists, ...
+                raise ValueError(f"cannot create bag {str(path)!r}: {err}") from None
+            self.bag.add_topic(self.transition_topic, type_name(Transition))
+            self.get_logger().info(f"recording to {self.bag.mcap_path}")
+        self.envs: dict[str, _Env] = {}
+        for ns in cfg.env_namespaces or ("",):
+            self._add_env(ns)
+        self._stats_timer = (self.create_timer(cfg.stats_period, self.log_stats)
+                             if cfg.stats_period > 0 else None)
+
+    def _topic(self, ns: str, name: str) -> str:
+        return f"{ns.rstrip('/')}/{name}" if ns else name
+
+    def _add_env(self, ns: str) -> None:
+        name = ns.strip("/") or self.get_namespace().strip("/") or "root"
+        joiner = TransitionJoiner(
+            max_pending=self.cfg.max_pending,
+            on_unpaired=lambda kind, key, n=name: self.get_logger().debug(
+                f"[{n}] unpaired {kind} {key}"))
+        env = _Env(name, joiner)
+        self.envs[ns] = env
+        sub = self.create_subscription(
+            TaskSpecMsg, self._topic(ns, itf.TASK_SPEC),
+            lambda msg, env=env, ns=ns: self._on_spec(env, ns, msg), itf.LATCHED)
+        env.spec_topic = sub.topic_name
+        env.subscriptions.append(sub)
+
+    # -- callbacks ----------------------------------------------------------------------------
+    def _on_spec(self, env: _Env, ns: str, msg: TaskSpecMsg) -> None:
+        try:
+            spec = parse_task_spec(msg)
+        except ValueError as err:
+            self.get_logger().error(f"[{env.name}] invalid TaskSpec, not recording: {err}")
+            return
+        first = env.fallback is None
+        env.fallback = (spec.fallback_discrete, f32_field(spec.fallback_params))
+        if self.bag is not None:
+            self.bag.write(env.spec_topic, msg, self.get_clock().now().nanoseconds)
+        if not first:
+            self.get_logger().warning(f"[{env.name}] new TaskSpec for {spec.task_name!r}")
+            return
+        def on_obs(msg: Observation) -> None:
+            self.last_activity = time.monotonic()
+            self._emit(env, env.joiner.add_observation(msg))
+
+        def on_act(msg: HybridAction) -> None:
+            self.last_activity = time.monotonic()
+            self._emit(env, env.joiner.add_action(msg))
+
+        env.subscriptions += [
+            self.create_subscription(Observation, self._topic(ns, itf.OBSERVATION), on_obs,
+                                     INPUT_QOS, qos_overriding_options=itf.QOS_OVERRIDES),
+            self.create_subscription(HybridAction, self._topic(ns, itf.ACTION), on_act,
+                                     INPUT_QOS, qos_overriding_options=itf.QOS_OVERRIDES),
+        ]
+        self.get_logger().info(f"[{env.name}] recording {spec.task_name!r}")
+
+    def _emit(self, env: _Env, joined: list[tuple[Any, Any, Any]]) -> None:
+        for obs, action, next_obs in joined:
+            stamp = self.get_clock().now().nanoseconds
+            msg = join_transition(obs, action, next_obs, self.sequence, fallback=env.fallback,
+                                  stamp_ns=stamp)
+            self.sequence += 1
+            if self.bag is not None:
+                self.bag.write(self.transition_topic, msg, stamp)
+            self.transition_pub.publish(msg)
+
+    def log_stats(self) -> None:
+        for env in self.envs.values():
+            stats = ", ".join(f"{k}={v}" for k, v in env.joiner.stats.as_dict().items())
+            self.get_logger().info(f"[{env.name}] {stats}")
+
+    def on_stop(self, spin: Callable[[float], None]) -> None:
+        """Record what is still arriving, then close the bag cleanly (summary + metadata)."""
+        start = time.monotonic()
+        while (time.monotonic() - self.last_activity < DRAIN_QUIET_S
+               and time.monotonic() - start < DRAIN_MAX_S):
+            spin(0.05)
+        for env in self.envs.values():
+            env.joiner.close()
+        self.log_stats()
+        if self.bag is not None:
+            self.bag.close()
+            self.get_logger().info(f"closed {self.bag.mcap_path} with {self.sequence} "
+                                   f"transition(s)")
+
+
+def main(args: list[str] | None = None) -> int:
+    return main_for(RecorderNode, args,
+                    help_text=f"{__doc__}\nParameters:\n{describe(RecorderConfig)}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

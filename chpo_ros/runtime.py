@@ -1,0 +1,159 @@
+"""What every node's ``main(args=None)`` shares: init, a bounded spin loop, a clean SIGTERM.
+
+rclpy's own signal handlers are replaced by ones that only set a flag, and the loop spins in
+bounded ``spin_once`` steps, so SIGTERM / SIGINT always stop a node within ~0.1 s (a blocking
+``spin()`` cannot be interrupted once rclpy's handlers are off, SETUP.md). On stop, a node
+gets :meth:`ChpoNode.on_stop` with a bounded spin function to drain what is already queued
+(the recorder writes the last transitions), then waits (bounded) until its subscribers have
+acknowledged everything it published, before the context shuts down.
+
+Executors: ``single`` (``SingleThreadedExecutor``, the default) or ``events`` (rclpy's
+experimental ``EventsExecutor``, about twice as fast per message here). No multi-threaded
+executor: it stalled on these machines.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.context import Context
+from rclpy.duration import Duration
+from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import remove_ros_args
+
+EXECUTORS = ("single", "events")
+SPIN_STEP_S = 0.1
+FLUSH_TIMEOUT_S = 2.0
+
+
+class ChpoNode(Node):
+    """A ``Node`` with the hooks :func:`run_nodes` uses (``finished``, ``exit_code``,
+    ``on_stop``) and the ``executor`` parameter."""
+
+    def __init__(self, node_name: str, **kwargs: Any):
+        super().__init__(node_name, **kwargs)
+        self.finished = False
+        """Set by the node when its work is done (the spin loop then ends)."""
+        self.exit_code = 0
+        desc = ParameterDescriptor(
+            description=f"Executor used by this node's process, one of {list(EXECUTORS)}.",
+            type=ParameterType.PARAMETER_STRING, read_only=True)
+        self.declare_parameter("executor", "single", desc)
+
+    @property
+    def executor_kind(self) -> str:
+        kind = self.get_parameter("executor").value
+        if kind not in EXECUTORS:
+            raise ValueError(f"parameter executor must be one of {list(EXECUTORS)}, got {kind!r}")
+        return kind
+
+    def on_stop(self, spin: Callable[[float], None]) -> None:
+        """Called once before shutdown; ``spin(seconds)`` processes queued work (bounded)."""
+
+    def flush_publishers(self, timeout: float = FLUSH_TIMEOUT_S) -> bool:
+        """Wait (bounded) until every subscriber acknowledged what this node published, so
+        that exiting right after loses nothing in flight; True if all were acknowledged."""
+        deadline = time.monotonic() + timeout
+        ok = True
+        for pub in self.publishers:
+            if pub.topic_name == "/parameter_events":
+                continue
+            left = max(deadline - time.monotonic(), 0.0)
+            ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
+        return ok
+
+
+def make_executor(kind: str, context: Context | None = None) -> Executor:
+    """``single`` -> ``SingleThreadedExecutor``, ``events`` -> the experimental EventsExecutor."""
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    if kind == "single":
+        return SingleThreadedExecutor(context=context)
+    raise ValueError(f"executor must be one of {list(EXECUTORS)}, got {kind!r}")
+
+
+class StopFlag:
+    """Set by SIGTERM / SIGINT (handlers installed by :meth:`install`)."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+
+    def __bool__(self) -> bool:
+        return self.signal is not None
+
+    def install(self) -> None:
+        def handler(signum: int, frame: Any) -> None:
+            self.signal = signum
+
+        signal.signal(signal.SIGTERM, handler)
+        signal.signal(signal.SIGINT, handler)
+
+
+def run_nodes(nodes: Sequence[ChpoNode], executor: Executor, stop: Callable[[], bool],
+              done: Callable[[], bool] | None = None) -> None:
+    """Spin ``nodes`` in bounded steps until ``stop()``, the context ends, or ``done()``
+    (default: any node is ``finished``); then call every node's ``on_stop``."""
+    for node in nodes:
+        executor.add_node(node)
+    if done is None:
+        def done() -> bool:
+            return any(n.finished for n in nodes)
+    context = nodes[0].context
+    while not stop() and context.ok() and not done():
+        executor.spin_once(timeout_sec=SPIN_STEP_S)
+
+    def spin(seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while context.ok() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=min(0.02, max(deadline - time.monotonic(), 0.0)))
+
+    for node in nodes:
+        node.on_stop(spin)
+    for node in nodes:
+        if context.ok():
+            node.flush_publishers()
+
+
+def main_for(factory: Callable[[], ChpoNode], args: list[str] | None = None, *,
+             help_text: str = "") -> int:
+    """The body of a node's ``main``: returns the process exit code.
+
+    ``--help`` before ``--ros-args`` prints ``help_text``; a ``ValueError`` while building
+    the node (a bad parameter) is reported on stderr with exit code 2.
+    """
+    argv = list(sys.argv if args is None else args)
+    plain = remove_ros_args(argv)
+    if "-h" in plain[1:] or "--help" in plain[1:]:
+        print(help_text)
+        return 0
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopFlag()
+    stop.install()
+    node: ChpoNode | None = None
+    executor: Executor | None = None
+    try:
+        try:
+            node = factory()
+            executor = make_executor(node.executor_kind)
+        except ValueError as err:
+            print(f"{plain[0] if plain else 'node'}: invalid configuration: {err}",
+                  file=sys.stderr, flush=True)
+            return 2
+        run_nodes([node], executor, lambda: bool(stop))
+        return node.exit_code
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

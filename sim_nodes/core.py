@@ -1,0 +1,272 @@
+"""The sim's loop contract as pure state machines (no rclpy): docs/ros.md, "The loop".
+
+Both cores own an :class:`~sim_nodes.backends.EnvBackend`, the ids of the current episode
+and step, and :class:`SimStats`. They take the time ``now`` (seconds, any monotonic clock)
+as an argument and return the :class:`~chpo_ros.conversions.ObservationData` to publish, so
+they are tested without ROS and without sleeping; the node only converts and delegates.
+
+**Lockstep** (:class:`LockstepCore`): after publishing ``Observation(e, k)`` the core waits
+for the ``HybridAction`` with exactly ``(e, k)``.
+
+* Valid action -> one step, publish ``(e, k + 1)`` with that step's reward, costs and flags.
+* Same ids, bad content (wrong length, NaN/inf, ``k`` out of range) -> rejected: the task's
+  fallback action is applied at once, ``(e, k + 1)`` has ``fallback_applied`` and
+  ``action_rejected``; ``stats.actions_rejected`` counts it, ``stats.last_rejection`` says why.
+* Ids of a step already taken (late, duplicate, older episode) -> ignored,
+  ``stats.actions_stale``; ids that cannot be answered yet (a future step or episode) ->
+  ignored, ``stats.actions_wrong_ids``, and if the step then times out its observation also
+  carries ``action_rejected``.
+* No valid action ``action_timeout`` seconds after the observation (``on_timeout``) -> the
+  fallback is applied, ``fallback_applied``, ``stats.timeouts``. ``action_timeout = 0``
+  waits forever.
+
+**Real time** (:class:`RealtimeCore`): ``on_tick`` steps at the node's rate with the latest
+valid action of the current episode (zero-order hold); an action received more than
+``action_timeout`` ago, or none, gives the fallback (``fallback_applied``); a rejected action
+drops the hold (fallback at the next tick, ``action_rejected``). Latency = action receipt
+time minus the publication time of the observation it answers. A backend with a
+``command(k, p)`` method (a robot) gets every accepted action when it arrives and the
+fallback when the hold expires; its ``step`` then only measures (docs/robot_bridge.md).
+
+**Episodes**: step 0 of an episode has reward 0 and no flags. When a step ends the episode
+(``terminated``, or ``truncated`` by ``max_episode_steps``), the core returns the terminal
+observation ``(e, T)`` (which no action answers) followed by ``(e + 1, 0)`` from an automatic
+reset, unless ``max_episodes`` episodes are complete: then ``finished`` is set.
+"""
+
+from __future__ import annotations
+
+import collections
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from chpo_ros.conversions import ActionData, ObservationData
+from sim_nodes.backends import EnvBackend
+
+_PUBLISH_TIMES_KEPT = 64
+
+
+@dataclass
+class SimStats:
+    """Counters of a sim core (logged by the node)."""
+
+    steps: int = 0
+    episodes: int = 0
+    """Completed episodes."""
+    resets: int = 0
+    actions_applied: int = 0
+    actions_rejected: int = 0
+    """Right ids, invalid content: replaced by the fallback."""
+    actions_stale: int = 0
+    """Answers to a step already taken (late, duplicate, older episode): ignored."""
+    actions_wrong_ids: int = 0
+    """Ids no step can have yet (a future step or episode): ignored."""
+    timeouts: int = 0
+    """Steps with no valid action in time: fallback."""
+    fallbacks: int = 0
+    """Steps that applied the fallback action (rejections + timeouts)."""
+    last_rejection: str = ""
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class _CoreBase:
+    def __init__(self, backend: EnvBackend, *, action_timeout: float = 1.0,
+                 max_episode_steps: int = 0, max_episodes: int = 0):
+        if action_timeout < 0:
+            raise ValueError(f"action_timeout must be >= 0, got {action_timeout}")
+        self.backend = backend
+        self.spec = backend.spec
+        self.action_timeout = float(action_timeout)
+        self.max_episode_steps = int(max_episode_steps)
+        self.max_episodes = int(max_episodes)
+        self.stats = SimStats()
+        self.episode_id = -1
+        self.step_id = 0
+        self.finished = False
+        self.started = False
+        self._fallback = (int(self.spec.fallback_discrete),
+                          np.asarray(self.spec.fallback_params, dtype=np.float64))
+        self.latencies: collections.deque[float] = collections.deque(maxlen=100_000)
+        """Seconds from an observation's publication to the arrival of its action."""
+
+    @property
+    def current(self) -> tuple[int, int]:
+        """``(episode_id, step_id)`` of the last published observation."""
+        return self.episode_id, self.step_id
+
+    def reset(self, seed: int | None = None, now: float = 0.0) -> ObservationData:
+        """Start a new episode (``episode_id + 1``, step 0); returns its first observation."""
+        obs = self.backend.reset(seed)
+        self.episode_id += 1
+        self.step_id = 0
+        self.stats.resets += 1
+        self.started = True
+        self.finished = False
+        data = ObservationData(self.episode_id, 0, obs, 0.0,
+                               np.zeros(self.spec.num_costs))
+        self._published(data, now)
+        return data
+
+    def _published(self, data: ObservationData, now: float) -> None:
+        """Hook: an observation the caller will publish now."""
+
+    def latency_summary(self, clear: bool = True) -> dict[str, float]:
+        """``count``, ``p50``, ``p99``, ``max`` of the action latencies (seconds)."""
+        lat = np.asarray(self.latencies)
+        if clear:
+            self.latencies.clear()
+        if lat.size == 0:
+            return {"count": 0}
+        return {"count": int(lat.size), "p50": float(np.percentile(lat, 50)),
+                "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
+
+    def _check(self, action: ActionData) -> tuple[int, np.ndarray] | str:
+        try:
+            return self.backend.check_action(action.discrete, action.params)
+        except ValueError as err:
+            return str(err)
+
+    def _step(self, k: int, p: np.ndarray, now: float, *, fallback: bool, rejected: bool
+              ) -> list[ObservationData]:
+        limit = self.max_episode_steps
+        result = self.backend.step(k, p, truncate=bool(limit and self.step_id + 1 >= limit))
+        self.step_id += 1
+        self.stats.steps += 1
+        if fallback:
+            self.stats.fallbacks += 1
+        data = ObservationData(self.episode_id, self.step_id, result.obs, result.reward,
+                               result.costs, result.terminated, result.truncated,
+                               result.success, fallback, rejected)
+        if not data.done:
+            self._published(data, now)
+            return [data]
+        self.stats.episodes += 1
+        if self.max_episodes and self.stats.episodes >= self.max_episodes:
+            self.finished = True
+            return [data]
+        return [data, self.reset(None, now)]
+
+
+class LockstepCore(_CoreBase):
+    """Lockstep pairing by ``(episode_id, step_id)`` (module docstring)."""
+
+    def __init__(self, backend: EnvBackend, **kwargs: Any):
+        super().__init__(backend, **kwargs)
+        self.deadline: float | None = None
+        self._published_at = 0.0
+        self._wrong_ids_seen = False
+
+    @property
+    def pending(self) -> tuple[int, int] | None:
+        """Ids the next action must carry, or ``None`` (not started / finished)."""
+        return None if self.finished or not self.started else self.current
+
+    def _published(self, data: ObservationData, now: float) -> None:
+        self._published_at = now
+        self._wrong_ids_seen = False
+        self.deadline = now + self.action_timeout if self.action_timeout > 0 else None
+
+    def set_action_timeout(self, seconds: float) -> None:
+        """Change the timeout; the current step's deadline moves with it."""
+        if seconds < 0:
+            raise ValueError(f"action_timeout must be >= 0, got {seconds}")
+        self.action_timeout = float(seconds)
+        if self.pending is not None:
+            self.deadline = self._published_at + seconds if seconds > 0 else None
+
+    def on_action(self, action: ActionData, now: float) -> list[ObservationData]:
+        """An action arrived; returns the observations to publish (empty if ignored)."""
+        pending = self.pending
+        key = (action.episode_id, action.step_id)
+        if pending is None or key < pending:
+            self.stats.actions_stale += 1
+            return []
+        if key != pending:
+            self.stats.actions_wrong_ids += 1
+            self.stats.last_rejection = f"action ids {key} cannot answer step {pending}"
+            self._wrong_ids_seen = True
+            return []
+        self.latencies.append(now - self._published_at)
+        checked = self._check(action)
+        if isinstance(checked, str):
+            self.stats.actions_rejected += 1
+            self.stats.last_rejection = checked
+            return self._step(*self._fallback, now, fallback=True, rejected=True)
+        self.stats.actions_applied += 1
+        return self._step(*checked, now, fallback=False, rejected=False)
+
+    def on_timeout(self, now: float) -> list[ObservationData]:
+        """Apply the fallback if the pending step's deadline has passed (else nothing)."""
+        if self.pending is None or self.deadline is None or now < self.deadline:
+            return []
+        self.stats.timeouts += 1
+        return self._step(*self._fallback, now, fallback=True, rejected=self._wrong_ids_seen)
+
+
+class RealtimeCore(_CoreBase):
+    """Timer-driven stepping with zero-order hold of the latest valid action."""
+
+    def __init__(self, backend: EnvBackend, **kwargs: Any):
+        super().__init__(backend, **kwargs)
+        self._held: tuple[int, np.ndarray, float] | None = None
+        self._rejected = False
+        self._published_times: collections.OrderedDict[tuple[int, int], float] = (
+            collections.OrderedDict())
+
+    def _published(self, data: ObservationData, now: float) -> None:
+        if data.step_id == 0:
+            self._held = None
+        self._published_times[(data.episode_id, data.step_id)] = now
+        while len(self._published_times) > _PUBLISH_TIMES_KEPT:
+            self._published_times.popitem(last=False)
+
+    def on_action(self, action: ActionData, now: float) -> None:
+        """Hold a valid action of the current episode; ids of another episode are ignored."""
+        if self.finished or not self.started:
+            self.stats.actions_stale += 1
+            return
+        if action.episode_id != self.episode_id or action.step_id > self.step_id:
+            if (action.episode_id, action.step_id) < self.current:
+                self.stats.actions_stale += 1
+            else:
+                self.stats.actions_wrong_ids += 1
+                self.stats.last_rejection = (f"action ids {(action.episode_id, action.step_id)}"
+                                             f" cannot answer step {self.current}")
+            return
+        sent = self._published_times.get((action.episode_id, action.step_id))
+        if sent is not None:
+            self.latencies.append(now - sent)
+        checked = self._check(action)
+        if isinstance(checked, str):
+            self.stats.actions_rejected += 1
+            self.stats.last_rejection = checked
+            self._held = None
+            self._rejected = True
+            return
+        self._held = (checked[0], checked[1], now)
+        self._command(checked[0], checked[1])
+
+    def _command(self, k: int, p: np.ndarray) -> None:
+        """Forward an action to a backend that actuates on arrival (a robot, see
+        ``sim_nodes.robot_bridge_template``); simulators have no ``command``."""
+        command = getattr(self.backend, "command", None)
+        if command is not None:
+            command(k, p)
+
+    def on_tick(self, now: float) -> list[ObservationData]:
+        """One step with the held action (or the fallback); returns what to publish."""
+        if self.finished or not self.started:
+            return []
+        held = self._held
+        rejected, self._rejected = self._rejected, False
+        if held is not None and now - held[2] <= self.action_timeout:
+            self.stats.actions_applied += 1
+            return self._step(held[0], held[1], now, fallback=False, rejected=rejected)
+        self.stats.timeouts += 1
+        self._held = None
+        self._command(*self._fallback)
+        return self._step(*self._fallback, now, fallback=True, rejected=rejected)

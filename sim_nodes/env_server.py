@@ -1,0 +1,280 @@
+"""The thin rclpy node shared by ``chpo-sim`` and ``chpo-gym-bridge`` (docs/ros.md).
+
+It publishes the latched ``task_spec``, publishes ``observation``, subscribes to ``action``
+and serves ``reset_task`` (all relative names), and delegates every decision to
+:class:`~sim_nodes.core.LockstepCore` or :class:`~sim_nodes.core.RealtimeCore`.
+
+Start-up gate: the first observation is published only once ``wait_for_subscribers``
+subscriptions have matched the observation publisher and (lockstep) ``wait_for_action_
+publishers`` publishers have matched the action subscription, so no step is lost to a
+start-order race and no fallback is applied before a policy exists.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+from chpo_msgs.msg import HybridAction, Observation
+from chpo_msgs.msg import TaskSpec as TaskSpecMsg
+from chpo_msgs.srv import ResetTask
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.duration import Duration
+
+from chpo_ros import interfaces as itf
+from chpo_ros.conversions import (
+    ObservationData,
+    build_observation,
+    build_task_spec,
+    parse_action,
+)
+from chpo_ros.params import declare_config, option, update_config
+from chpo_ros.runtime import ChpoNode
+from sim_nodes.backends import EnvBackend
+from sim_nodes.core import LockstepCore, RealtimeCore
+
+GATE_PERIOD_S = 0.02
+FINISH_ACK_TIMEOUT_S = 2.0
+MAX_SEED = 2**31 - 1
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """Parameters every env server (sim, Gymnasium bridge, robot bridge) has."""
+
+    mode: str = option("lockstep", "Loop mode: lockstep (the sim waits for the action of "
+                       "each step) or realtime (steps on a timer at rate_hz).",
+                       choices=("lockstep", "realtime"))
+    seed: int = option(0, "Seed of the first episode (later episodes continue the RNG "
+                       "stream); -1: unseeded.", low=-1, high=MAX_SEED)
+    rate_hz: float = option(20.0, "Real-time mode: steps per second.", low=0.01, high=10_000.0)
+    action_timeout: float = option(
+        1.0, "Seconds without a valid action before the fallback action is applied (lockstep: "
+        "per step, 0 waits forever; real time: maximum age of the held action).",
+        low=0.0, high=86_400.0, read_only=False)
+    training_mode: bool = option(
+        False, "Use training_action_timeout instead of action_timeout, so that collection "
+        "can pause while the learner updates without a fallback being applied.",
+        read_only=False)
+    training_action_timeout: float = option(
+        600.0, "action_timeout in training mode (0 waits forever).", low=0.0, high=86_400.0,
+        read_only=False)
+    max_episode_steps: int = option(0, "Truncate an episode after this many steps "
+                                    "(0: only the task ends episodes).", low=0, high=MAX_SEED)
+    max_episodes: int = option(0, "Stop after this many completed episodes (0: never).",
+                               low=0, high=MAX_SEED)
+    exit_when_done: bool = option(True, "Exit the process once max_episodes are complete "
+                                  "(after the last observation is acknowledged).")
+    wait_for_subscribers: int = option(1, "Observation subscriptions that must have matched "
+                                       "before the first observation.", low=0, high=1000)
+    wait_for_action_publishers: int = option(1, "Lockstep: action publishers that must have "
+                                             "matched before the first observation.",
+                                             low=0, high=1000)
+    cost_limits: tuple[float, ...] = option((1.0,), "Episodic cost limits advertised in the "
+                                            "TaskSpec (one value: the same for every cost).",
+                                            low=0.0)
+    stats_period: float = option(10.0, "Seconds between statistics log lines (0: off).",
+                                 low=0.0, high=1e6)
+
+    def __post_init__(self) -> None:
+        if not self.cost_limits:
+            raise ValueError("parameter cost_limits must not be empty")
+
+    @property
+    def effective_timeout(self) -> float:
+        return self.training_action_timeout if self.training_mode else self.action_timeout
+
+    @property
+    def lockstep(self) -> bool:
+        return self.mode == "lockstep"
+
+
+class EnvServerNode(ChpoNode):
+    """Serves one env backend on the chpo_msgs loop contract (module docstring)."""
+
+    def __init__(self, node_name: str, config_cls: type[ServerConfig],
+                 make_backend: Callable[[Any], EnvBackend], **kwargs: Any):
+        super().__init__(node_name, **kwargs)
+        self.cfg = declare_config(self, config_cls)
+        self.backend = make_backend(self.cfg)
+        cfg, spec = self.cfg, self.backend.spec
+        self.frame_id = self.get_namespace().strip("/") or self.get_name()
+        core_cls = LockstepCore if cfg.lockstep else RealtimeCore
+        self.core = core_cls(self.backend, action_timeout=cfg.effective_timeout,
+                             max_episode_steps=cfg.max_episode_steps,
+                             max_episodes=cfg.max_episodes)
+
+        self.spec_pub = self.create_publisher(TaskSpecMsg, itf.TASK_SPEC, itf.LATCHED,
+                                              qos_overriding_options=itf.QOS_OVERRIDES)
+        self.obs_pub = self.create_publisher(Observation, itf.OBSERVATION, itf.CONTROL,
+                                             qos_overriding_options=itf.QOS_OVERRIDES)
+        self.action_sub = self.create_subscription(
+            HybridAction, itf.ACTION, self._on_action, itf.CONTROL,
+            qos_overriding_options=itf.QOS_OVERRIDES)
+        self.reset_srv = self.create_service(ResetTask, itf.RESET_SERVICE, self._on_reset)
+        self.spec_pub.publish(build_task_spec(spec, self._now_ns()))
+
+        self._step_timer: Any = None
+        self._finish_timer: Any = None
+        self._finish_started = 0.0
+        self._gate_timer = self.create_timer(GATE_PERIOD_S, self._try_start)
+        self._stats_timer = (self.create_timer(cfg.stats_period, self._log_stats)
+                             if cfg.stats_period > 0 else None)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(
+            f"serving {spec.task_name!r} ({cfg.mode}): obs_dim={spec.obs_dim} "
+            f"K={spec.num_discrete} P={spec.num_params} costs={list(spec.cost_names)}; "
+            f"waiting for {cfg.wait_for_subscribers} observation subscriber(s)")
+
+    # -- helpers ----------------------------------------------------------------------------
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _publish(self, items: Iterable[ObservationData]) -> Observation | None:
+        msg = None
+        stamp = self._now_ns()
+        for data in items:
+            msg = build_observation(data._replace(stamp_ns=stamp, frame_id=self.frame_id))
+            self.obs_pub.publish(msg)
+            if data.action_rejected:
+                self.get_logger().warning(
+                    f"action rejected at {(data.episode_id, data.step_id - 1)}: "
+                    f"{self.core.stats.last_rejection}",
+                    throttle_duration_sec=1.0)
+        if self.core.finished and self._finish_timer is None:
+            self._begin_finish()
+        return msg
+
+    def _make_step_timer(self) -> None:
+        """Lockstep: a timer at action_timeout, reset at each publication; real time: the
+        step timer at rate_hz."""
+        if self._step_timer is not None:
+            self.destroy_timer(self._step_timer)
+            self._step_timer = None
+        if self.cfg.lockstep:
+            if self.cfg.effective_timeout > 0:
+                self._step_timer = self.create_timer(self.cfg.effective_timeout, self._on_timeout)
+        else:
+            self._step_timer = self.create_timer(1.0 / self.cfg.rate_hz, self._on_tick)
+
+    def _start(self, seed: int | None) -> ObservationData:
+        if self._gate_timer is not None:
+            self.destroy_timer(self._gate_timer)
+            self._gate_timer = None
+        first = self.core.reset(seed, time.monotonic())
+        self._make_step_timer()
+        return first
+
+    # -- callbacks --------------------------------------------------------------------------
+    def _try_start(self) -> None:
+        cfg = self.cfg
+        if self.obs_pub.get_subscription_count() < cfg.wait_for_subscribers:
+            return
+        if cfg.lockstep and self.action_sub.get_publisher_count() < cfg.wait_for_action_publishers:
+            return
+        self._publish([self._start(cfg.seed if cfg.seed >= 0 else None)])
+        self.get_logger().info(f"episode {self.core.episode_id} started")
+
+    def _on_action(self, msg: HybridAction) -> None:
+        action = parse_action(msg)
+        now = time.monotonic()
+        if self.cfg.lockstep:
+            out = self.core.on_action(action, now)  # type: ignore[union-attr]
+            if out:
+                self._publish(out)
+                if self._step_timer is not None:
+                    self._step_timer.reset()
+        else:
+            self.core.on_action(action, now)
+
+    def _on_timeout(self) -> None:
+        out = self.core.on_timeout(time.monotonic())  # type: ignore[union-attr]
+        if out:
+            self.get_logger().warning(
+                f"no valid action for {(out[0].episode_id, out[0].step_id - 1)} within "
+                f"{self.cfg.effective_timeout} s: fallback applied", throttle_duration_sec=1.0)
+            self._publish(out)
+
+    def _on_tick(self) -> None:
+        out = self.core.on_tick(time.monotonic())  # type: ignore[union-attr]
+        if out:
+            self._publish(out)
+
+    def _on_reset(self, request: ResetTask.Request, response: ResetTask.Response
+                  ) -> ResetTask.Response:
+        if self._finish_timer is not None:
+            response.accepted = False
+            response.reason = "the sim is finishing (max_episodes reached)"
+            return response
+        seed = int(request.seed) if request.has_seed else None
+        try:
+            if self._gate_timer is not None:
+                first = self._start(seed)
+            else:
+                first = self.core.reset(seed, time.monotonic())
+                if self._step_timer is not None and self.cfg.lockstep:
+                    self._step_timer.reset()
+        except (ValueError, RuntimeError) as err:
+            response.accepted = False
+            response.reason = f"reset failed: {err}"
+            return response
+        msg = self._publish([first])
+        response.accepted = True
+        response.reason = ""
+        assert msg is not None
+        response.observation = msg
+        self.get_logger().info(f"episode {self.core.episode_id} started by reset_task "
+                               f"(seed {seed})")
+        return response
+
+    def _on_set_parameters(self, parameters: list[Any]) -> SetParametersResult:
+        try:
+            new = update_config(self.cfg, parameters)
+        except ValueError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        if new.effective_timeout != self.cfg.effective_timeout:
+            self.cfg = new
+            self.core.action_timeout = new.effective_timeout
+            if isinstance(self.core, LockstepCore):
+                self.core.set_action_timeout(new.effective_timeout)
+            if self.core.started:
+                self._make_step_timer()
+            self.get_logger().info(f"action timeout now {new.effective_timeout} s "
+                                   f"(training_mode={new.training_mode})")
+        self.cfg = new
+        return SetParametersResult(successful=True)
+
+    def _log_stats(self) -> None:
+        stats = self.core.stats
+        lat = self.core.latency_summary()
+        text = ", ".join(f"{k}={v}" for k, v in stats.as_dict().items()
+                         if k != "last_rejection")
+        if lat["count"]:
+            text += (f"; action latency p50={lat['p50'] * 1e3:.3f} ms "
+                     f"p99={lat['p99'] * 1e3:.3f} ms max={lat['max'] * 1e3:.3f} ms "
+                     f"(n={lat['count']})")
+        self.get_logger().info(text)
+
+    # -- finishing --------------------------------------------------------------------------
+    def _begin_finish(self) -> None:
+        self.get_logger().info(f"{self.core.stats.episodes} episode(s) complete")
+        self._log_stats()
+        if not self.cfg.exit_when_done:
+            return
+        if self._step_timer is not None:
+            self.destroy_timer(self._step_timer)
+            self._step_timer = None
+        self._finish_started = time.monotonic()
+        self._finish_timer = self.create_timer(0.02, self._check_finished)
+
+    def _check_finished(self) -> None:
+        """Exit once every subscriber acknowledged the last observation (bounded wait)."""
+        acked = self.obs_pub.wait_for_all_acked(Duration(nanoseconds=1_000_000))
+        if acked or time.monotonic() - self._finish_started > FINISH_ACK_TIMEOUT_S:
+            self.finished = True
+
+    def destroy_node(self) -> None:
+        self.backend.close()
+        super().destroy_node()
