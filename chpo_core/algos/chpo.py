@@ -45,8 +45,35 @@ from chpo_core.config import TrainConfig
 from chpo_core.constraint import Branch, EpisodicCostEstimator, choose_branch
 from chpo_core.losses import approx_kl, clip_fraction, clipped_surrogate_loss, normalize, value_loss
 from chpo_core.networks import CONTINUOUS_ACTOR
-from chpo_core.policy import HybridActorCritic
+from chpo_core.policy import HybridActorCritic, PolicyOutput
 from chpo_core.tasks import HybridVectorEnv, make_task
+
+
+class EpisodeTally:
+    """The episodes that ended during one rollout (their undiscounted totals)."""
+
+    def __init__(self) -> None:
+        self.returns: list[float] = []
+        self.costs: list[list[float]] = []
+        self.lengths: list[int] = []
+        self.successes: list[bool] = []
+
+    def add(self, returns: np.ndarray, costs: np.ndarray, lengths: np.ndarray,
+            successes: np.ndarray) -> None:
+        self.returns += np.asarray(returns, dtype=np.float64).tolist()
+        self.costs += np.asarray(costs, dtype=np.float64).tolist()
+        self.lengths += np.asarray(lengths).tolist()
+        self.successes += np.asarray(successes, dtype=bool).tolist()
+
+    def stats(self, num_costs: int) -> dict[str, Any]:
+        def mean(x: list[Any]) -> float:
+            return float(np.mean(x)) if x else float("nan")
+
+        return {"episodes": len(self.returns), "episodic_return": mean(self.returns),
+                "episodic_cost": (np.mean(self.costs, axis=0) if self.costs
+                                  else np.full(num_costs, np.nan)),
+                "episodic_length": mean(self.lengths), "success_rate": mean(self.successes)}
+
 
 TRAIN_SEED_STRIDE = 1000
 """Training env ``i`` of seed ``s`` is seeded ``1000 s + i``; evaluation uses other seeds."""
@@ -88,53 +115,65 @@ class CHPO:
     # -- 1. rollout ------------------------------------------------------------------------------
     def collect_rollout(self) -> tuple[RolloutBatch, dict[str, Any]]:
         """Run the current policy for one epoch; returns the batch and episode statistics."""
-        cfg, buf = self.config, self.buffer
-        returns, costs, lengths, successes = [], [], [], []
-        for t in range(cfg.rollout_steps):
+        episodes = EpisodeTally()
+        for t in range(self.config.rollout_steps):
             out = self.model.act(self.obs, generator=self.sample_generator)
-            buf.obs[t] = self.obs
-            buf.k[t], buf.p[t] = out.k, out.p
-            buf.log_prob_discrete[t] = out.log_prob_discrete
-            buf.log_prob_continuous[t] = out.log_prob_continuous
-            buf.values_reward[t], buf.values_costs[t] = out.value_reward, out.value_costs
             step = self.env.step(out.k, out.p)
-            buf.rewards[t], buf.costs[t] = step.reward, step.cost
-            buf.terminated[t] = step.terminated
-            done = step.info["done"]
-            buf.episode_end[t] = done
-            # Truncated steps bootstrap from the value of their final observation.
-            truncated = np.flatnonzero(step.truncated)
-            if truncated.size:
-                v_r, v_c = self.model.values(step.info["final_obs"][truncated])
-                buf.next_values_reward[t, truncated] = v_r
-                buf.next_values_costs[t, truncated] = v_c
-            ended = np.flatnonzero(done)
+            ended = np.flatnonzero(step.info["done"])
             if ended.size:
-                returns += step.info["episode_return"][ended].tolist()
-                costs += step.info["episode_cost"][ended].tolist()
-                lengths += step.info["episode_length"][ended].tolist()
-                successes += step.info["success"][ended].tolist()
-                self.cost_estimator.add(step.info["episode_cost"][ended])
+                episodes.add(step.info["episode_return"][ended],
+                             step.info["episode_cost"][ended],
+                             step.info["episode_length"][ended], step.info["success"][ended])
+            self.record_step(t, self.obs, out, step.reward, step.cost, step.terminated,
+                             step.truncated, step.info["final_obs"])
             self.obs = step.obs
+        return self.finish_rollout(self.obs, episodes)
+
+    def record_step(self, t: int, obs: np.ndarray, action: PolicyOutput, reward: np.ndarray,
+                    cost: np.ndarray, terminated: np.ndarray, truncated: np.ndarray,
+                    final_obs: np.ndarray) -> None:
+        """Store row ``t`` of the rollout: the transition of every env at step ``t``.
+
+        ``action`` holds the behaviour policy's ``k, p`` and log-probabilities and, as
+        :meth:`HybridActorCritic.act` returns them, the critics' values of ``obs``;
+        ``final_obs`` is the observation the step led to (before any auto-reset), used to
+        bootstrap truncated steps. The ROS learner fills the rollout through this method
+        from recorded transitions, so it trains on exactly what headless training would.
+        """
+        buf = self.buffer
+        buf.obs[t] = obs
+        buf.k[t], buf.p[t] = action.k, action.p
+        buf.log_prob_discrete[t] = action.log_prob_discrete
+        buf.log_prob_continuous[t] = action.log_prob_continuous
+        buf.values_reward[t], buf.values_costs[t] = action.value_reward, action.value_costs
+        buf.rewards[t], buf.costs[t] = reward, cost
+        buf.terminated[t] = terminated
+        buf.episode_end[t] = terminated | truncated
+        # Truncated steps bootstrap from the value of their final observation.
+        cut = np.flatnonzero(truncated & ~terminated)
+        if cut.size:
+            v_r, v_c = self.model.values(final_obs[cut])
+            buf.next_values_reward[t, cut] = v_r
+            buf.next_values_costs[t, cut] = v_c
+
+    def finish_rollout(self, last_obs: np.ndarray, episodes: EpisodeTally
+                       ) -> tuple[RolloutBatch, dict[str, Any]]:
+        """Bootstrap the last row from ``last_obs``, record the completed episodes, and
+        compute advantages and returns (step 2)."""
+        cfg, buf = self.config, self.buffer
         # V(s_{t+1}) is the next row's value; the last row bootstraps from the current obs.
-        last_r, last_c = self.model.values(self.obs)
+        last_r, last_c = self.model.values(last_obs)
         next_r = np.concatenate([buf.values_reward[1:], last_r[None]])
         next_c = np.concatenate([buf.values_costs[1:], last_c[None]])
         keep = ~(buf.episode_end & ~buf.terminated)  # truncated entries were set above
         buf.next_values_reward[keep] = next_r[keep]
         buf.next_values_costs[keep] = next_c[keep]
         self.global_step += cfg.steps_per_epoch
-        self.recent_returns.extend(returns)
-        self.recent_costs.extend(costs)
-        stats = {
-            "episodes": len(returns),
-            "episodic_return": float(np.mean(returns)) if returns else float("nan"),
-            "episodic_cost": (np.mean(costs, axis=0) if costs
-                              else np.full(len(self.cost_limits), np.nan)),
-            "episodic_length": float(np.mean(lengths)) if lengths else float("nan"),
-            "success_rate": float(np.mean(successes)) if successes else float("nan"),
-        }
-        return buf.finish(cfg.gamma, cfg.gae_lambda), stats
+        if episodes.costs:
+            self.cost_estimator.add(np.asarray(episodes.costs))
+        self.recent_returns.extend(episodes.returns)
+        self.recent_costs.extend(episodes.costs)
+        return buf.finish(cfg.gamma, cfg.gae_lambda), episodes.stats(len(self.cost_limits))
 
     # -- 3. the switch ---------------------------------------------------------------------------
     def choose_branch(self, mean_cost: np.ndarray) -> Branch:
@@ -213,6 +252,13 @@ class CHPO:
         self.cost_estimator.start_epoch()
         batch, stats = self.collect_rollout()
         collected = time.perf_counter()
+        return self.learn(batch, stats, collected - started)
+
+    def learn(self, batch: RolloutBatch, stats: dict[str, Any],
+              rollout_seconds: float = float("nan")) -> dict[str, Any]:
+        """Steps 3-5 on a finished rollout (headless or from ROS transitions): the switch,
+        the update, the normaliser; returns the epoch's ``progress.csv`` row."""
+        collected = time.perf_counter()
         estimate = self.cost_estimator.estimate()
         branch = self.choose_branch(estimate.mean_cost)
         losses = self.update(batch, branch)
@@ -240,7 +286,7 @@ class CHPO:
             row[f"switch/cost_limit{suffix}"] = float(self.cost_limits[i])
         row.update(losses)
         row["losses/log_std_mean"] = float(self.model.log_std.detach().mean())
-        row["time/rollout_s"] = collected - started
+        row["time/rollout_s"] = rollout_seconds
         row["time/update_s"] = updated - collected
         return row
 
