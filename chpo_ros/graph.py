@@ -7,9 +7,9 @@ namespaces as its ``env_namespaces`` parameter. What the launcher knows about an
 (module to run, class for composed mode, topics it publishes and subscribes per env) is in
 :data:`NODE_KINDS`; a YAML entry can give all of it for any other executable.
 
-Extension point: ``chpo-policy`` and ``chpo-learner`` are listed with the topics ROS.md
-gives them; when their modules exist, fill in ``module`` and ``node_class`` and the launcher
-starts them like the others (until then asking for them fails with a clear message).
+``chpo-policy`` and ``chpo-learner`` are the CHPO nodes; :func:`training_graph` and
+:func:`evaluation_graph` build the two standard graphs (also shipped as
+``chpo_ros/graphs/train.yaml`` and ``eval.yaml``).
 
 YAML example (all keys optional except ``nodes``)::
 
@@ -81,11 +81,15 @@ NODE_KINDS: dict[str, NodeKind] = {
     "chpo-recorder": NodeKind(
         "recorder", "chpo_ros.recorder", "chpo_ros.recorder:RecorderNode", env_aware=True,
         subscribes=(TASK_SPEC, OBSERVATION, ACTION)),
-    # The contract of ROS.md; module / node_class are filled in when the nodes land.
     "chpo-policy": NodeKind(
-        "policy", env_aware=True, publishes=(ACTION,),
-        subscribes=(TASK_SPEC, OBSERVATION, POLICY_UPDATE)),
-    "chpo-learner": NodeKind("learner", subscribes=(), stop_last=True),
+        "policy", "chpo_ros.policy_node", "chpo_ros.policy_node:PolicyNode", env_aware=True,
+        publishes=(ACTION,), subscribes=(TASK_SPEC, OBSERVATION, POLICY_UPDATE)),
+    # Env-aware only to get env_namespaces and to be seen subscribed to every task_spec;
+    # it listens to the recorder's (global) transition topic, never to the control topics.
+    "chpo-learner": NodeKind(
+        "learner", "chpo_ros.learner_node", "chpo_ros.learner_node:LearnerNode",
+        env_aware=True, publishes=(POLICY_UPDATE,), subscribes=(TASK_SPEC, TRANSITION),
+        stop_last=True),
 }
 """Executables the launcher knows (see the module docstring)."""
 
@@ -263,3 +267,79 @@ def load_graph(data: dict[str, Any] | str | Path) -> GraphSpec:
     if bad:
         raise ValueError(f"unknown graph keys {sorted(bad)}")
     return GraphSpec(nodes=nodes, **data)
+
+
+# ---------------------------------------------------------------------------- standard graphs
+TASK_FIELDS = ("task", "num_zones", "cost_mode", "zone_layout", "num_actuators", "speed_limit")
+"""``TrainConfig`` fields that define the task (the sims get them as ``task_kwargs``)."""
+
+
+def _sim_task_params(config: dict[str, Any]) -> dict[str, Any]:
+    """``chpo-sim`` parameters serving the task of a ``TrainConfig`` mapping, exactly as
+    ``TrainConfig.task_kwargs()`` builds it for headless training."""
+    import json
+
+    from chpo_core.config import TrainConfig
+
+    task_cfg = TrainConfig(**{k: v for k, v in config.items() if k in TASK_FIELDS})
+    params: dict[str, Any] = {"task": task_cfg.task,
+                              "task_kwargs": json.dumps(task_cfg.task_kwargs())}
+    if config.get("cost_limits"):
+        params["cost_limits"] = [float(c) for c in config["cost_limits"]]
+    return params
+
+
+def training_graph(task: str = "moving", *, num_envs: int = 1, seed: int = 0,
+                   out_dir: str = "runs/ros_train", train: dict[str, Any] | None = None,
+                   sim: dict[str, Any] | None = None, record_bag: bool = True
+                   ) -> dict[str, Any]:
+    """Lockstep training through the nodes: sims + policy + recorder + learner.
+
+    The seeds are those of headless ``chpo train --seed seed``: env ``i`` is seeded
+    ``1000 seed + i`` (the sim gets ``1000 seed``, the launcher adds ``i``), the policy's
+    sampling generator and both networks use ``seed``. ``train`` holds further
+    ``TrainConfig`` fields (given to the policy and the learner; the task's to the sims);
+    ``sim`` extra ``chpo-sim`` parameters. The sims run with ``training_mode: true`` (their
+    long timeout covers the policy's pause while the learner updates). The graph stops when
+    the learner is done; the bag goes to ``out_dir/bag``. The result is a mapping for
+    :func:`load_graph` (or ``yaml.safe_dump`` it for ``chpo-launch``).
+    """
+    from chpo_core.algos.chpo import TRAIN_SEED_STRIDE
+
+    train = {"task": task, "seed": seed, **(train or {})}
+    sim_params = {**_sim_task_params(train), "seed": TRAIN_SEED_STRIDE * train["seed"],
+                  "mode": "lockstep", "training_mode": True, **(sim or {})}
+    return {
+        "num_envs": num_envs, "exit_on": ["learner"],
+        "nodes": [
+            {"executable": "chpo-learner", "params": {"out_dir": out_dir, **train}},
+            {"executable": "chpo-recorder",
+             "params": {"record_bag": record_bag, "bag_path": f"{out_dir}/bag"}},
+            {"executable": "chpo-policy", "params": {"mode": "train", **train}},
+            {"executable": "chpo-sim", "params": sim_params},
+        ],
+    }
+
+
+def evaluation_graph(checkpoint: str, *, num_envs: int = 1, seed: int = 1, episodes: int = 10,
+                     deterministic: bool = True, sim: dict[str, Any] | None = None,
+                     recorder: bool = False, bag_path: str = "") -> dict[str, Any]:
+    """Evaluation through the nodes: sims running ``episodes`` episodes each (env ``i``
+    seeded ``seed + i``) answered by the policy of ``checkpoint`` (deterministic by
+    default); the task and its arguments come from the checkpoint's config. The graph stops
+    when every sim is done; the policy logs each episode and the mean at the end."""
+    from chpo_core.checkpoint import load_checkpoint
+
+    config = load_checkpoint(checkpoint).get("config", {})
+    sim_params = {**_sim_task_params(config), "seed": seed, "max_episodes": episodes,
+                  "exit_when_done": True, "mode": "lockstep", **(sim or {})}
+    nodes: list[dict[str, Any]] = [
+        {"executable": "chpo-policy",
+         "params": {"mode": "eval", "checkpoint": str(Path(checkpoint).resolve()),
+                    "deterministic": deterministic, "seed": seed}},
+        {"executable": "chpo-sim", "params": sim_params},
+    ]
+    if recorder:
+        nodes.insert(0, {"executable": "chpo-recorder",
+                         "params": {"record_bag": bool(bag_path), "bag_path": bag_path}})
+    return {"num_envs": num_envs, "exit_on": ["sim"], "nodes": nodes}

@@ -59,10 +59,11 @@ def test_graph_expansion_is_data_driven() -> None:
         "num_envs": 3,
         "nodes": [{"executable": "chpo-recorder"},
                   {"executable": "chpo-sim", "params": {"seed": 10}},
-                  {"executable": "chpo-policy"}],  # its module lands later: data only
+                  {"executable": "chpo-policy"}, {"executable": "chpo-learner"}],
     })
     insts = {i.fqn: i for i in graph.instances()}
-    assert sorted(insts) == ["/env_0/sim", "/env_1/sim", "/env_2/sim", "/policy", "/recorder"]
+    assert sorted(insts) == ["/env_0/sim", "/env_1/sim", "/env_2/sim", "/learner", "/policy",
+                             "/recorder"]
     assert [insts[f"/env_{i}/sim"].params["seed"] for i in range(3)] == [10, 11, 12]
     sim = insts["/env_1/sim"].params
     assert sim["wait_for_subscribers"] == 2 and sim["wait_for_action_publishers"] == 1
@@ -71,10 +72,35 @@ def test_graph_expansion_is_data_driven() -> None:
     pubs, subs = graph.expected_endpoints(insts["/policy"])
     assert pubs == {"/env_0/action", "/env_1/action", "/env_2/action"}
     assert "/env_2/observation" in subs
+    learner = insts["/learner"]
+    assert learner.params["env_namespaces"] == ["/env_0", "/env_1", "/env_2"]
+    assert graph.expected_endpoints(learner) == (set(), {"/env_0/task_spec", "/env_1/task_spec",
+                                                         "/env_2/task_spec"})
+    assert "wait_for_action_subscribers" not in learner.params  # not on the control path
     with pytest.raises(ValueError, match="exit_on names unknown nodes"):
         load_graph({"exit_on": ["nope"], "nodes": [{"executable": "chpo-sim"}]})
     with pytest.raises(ValueError, match="unknown node keys"):
         load_graph({"nodes": [{"executable": "chpo-sim", "parms": {}}]})
+
+
+def test_shipped_training_and_evaluation_graphs_load() -> None:
+    from chpo_core.config import TrainConfig
+    from chpo_ros.graph import training_graph
+
+    graph = load_graph(REPO / "chpo_ros" / "graphs" / "train.yaml")
+    insts = {i.fqn: i for i in graph.instances()}
+    policy, learner = insts["/policy"].params, insts["/learner"].params
+    train_fields = set(TrainConfig.__dataclass_fields__)
+    assert {k: v for k, v in policy.items() if k in train_fields} == {
+        k: v for k, v in learner.items() if k in train_fields}
+    assert [insts[f"/env_{i}/sim"].params["seed"] for i in range(4)] == [0, 1, 2, 3]
+    assert policy["wait_for_action_subscribers"] == 2 and policy["mode"] == "train"
+    assert all(insts[f"/env_{i}/sim"].params["training_mode"] for i in range(4))
+    data = training_graph("parking", num_envs=2, seed=3, train={"num_zones": 2})
+    sims = [i for i in load_graph(data).instances() if i.name == "sim"]
+    assert [s.params["seed"] for s in sims] == [3000, 3001]
+    graph = load_graph(REPO / "chpo_ros" / "graphs" / "eval.yaml")
+    assert graph.exit_on == ["sim"] and graph.nodes[0].params["deterministic"] is True
 
 
 def test_full_lockstep_episode_through_chpo_launch(tmp_path, ros_env) -> None:
@@ -112,8 +138,13 @@ def test_cli_graph_and_missing_executables(tmp_path, ros_env) -> None:
     assert proc.returncode == 0, proc.stderr
     assert "/env_1/sim: chpo-sim {'task': 'parking', 'seed': 5" in proc.stdout
     assert "'record_bag': False" in proc.stdout
-    proc = run_launch(["--policy"], ros_env())  # not shipped yet: a clear error, no crash
-    assert proc.returncode == 1 and "'chpo-policy' not found" in proc.stdout
+    proc = run_launch(["--node", "chpo-nonexistent"], ros_env())  # a clear error, no crash
+    assert proc.returncode == 1 and "'chpo-nonexistent' not found" in proc.stdout
+    proc = run_launch(["--sim", "moving", "--policy", "--learner", "--recorder", "--print"],
+                      ros_env())
+    assert proc.returncode == 0, proc.stderr
+    assert "/policy: chpo-policy {'env_namespaces': ['/env_0'], " in proc.stdout
+    assert "'wait_for_action_subscribers': 2" in proc.stdout  # the sim and the recorder
     proc = run_launch(["--sim", "moving", "-p", "nobody.x=1"], ros_env())
     assert proc.returncode == 1 and "no node named 'nobody'" in proc.stdout
 

@@ -1,0 +1,232 @@
+"""Lockstep throughput and action round-trip latency through the ROS nodes, against a bare
+rclpy ping-pong of the same messages measured in the same run (issue 5, "Must show").
+
+* **ping-pong**: two processes, one publishes an ``Observation`` of Moving's size (18 floats,
+  1 cost), the other answers each with a ``HybridAction`` (2 params) at once; the first
+  measures the round trip. Same QoS (``CONTROL``), same executor, no computation: the floor.
+* **graph, 1 env / 4 envs**: ``chpo-launch`` starts ``chpo-sim`` x N (Moving, lockstep,
+  ``training_mode``), ``chpo-policy`` (train mode: batched over the envs, stochastic),
+  ``chpo-recorder`` and ``chpo-learner`` listening (its rollout is longer than the run, so
+  it never updates: the steady collection rate). Each sim logs its steps and the round trip
+  it sees (observation published -> its action received, policy inference included) every
+  ``window`` seconds; the last full window is reported: env steps/s (summed over the envs),
+  p50 / p99 of the round trip, and the loop's cost per step (1 / steps/s per env) over the
+  ping-pong's mean round trip.
+
+Goals (issue 5): >= 1500 steps/s for one env, p99 <= 1 ms, cost per step <= 2x ping-pong.
+
+    .venv/bin/python benchmarks/bench_ros_lockstep.py [--window 10] [--envs 1 4]
+        [--executor single|events] [--bag] [--out benchmarks/results]
+
+Sets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a random private ROS_DOMAIN_ID and a temp
+ROS_LOG_DIR for everything it starts (unless already set). Writes ``ros_lockstep.{json,md}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+OBS_DIM, NUM_PARAMS, NUM_COSTS = 18, 2, 1  # Moving's message sizes
+STATS_LINE = re.compile(
+    r"\[INFO\] \[(?P<t>[\d.]+)\] \[(?P<node>[^\]]+)\]: steps=(?P<steps>\d+),.*"
+    r"action latency p50=(?P<p50>[\d.]+) ms p99=(?P<p99>[\d.]+) ms max=(?P<max>[\d.]+) ms"
+    r" \(n=(?P<n>\d+)\)")
+
+
+def ros_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 101)))
+    if not env.get("ROS_LOG_DIR"):
+        env["ROS_LOG_DIR"] = tempfile.mkdtemp(prefix="bench-roslog-")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+# ---------------------------------------------------------------------------- ping-pong
+def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
+    import numpy as np
+    import rclpy
+    from chpo_msgs.msg import HybridAction, Observation
+
+    from chpo_ros import conversions as cv
+    from chpo_ros.interfaces import CONTROL
+    from chpo_ros.runtime import make_executor
+
+    rclpy.init()
+    node = rclpy.create_node(f"bench_{role}")
+    executor = make_executor(executor_kind)
+    executor.add_node(node)
+    obs = np.linspace(-1, 1, OBS_DIM, dtype=np.float32)
+    params = np.zeros(NUM_PARAMS, np.float32)
+    try:
+        if role == "pong":
+            pub = node.create_publisher(HybridAction, "/bench/pong", CONTROL)
+
+            def answer(msg: Observation) -> None:
+                pub.publish(cv.build_action(cv.ActionData(msg.episode_id, msg.step_id, 1,
+                                                          params, -1.0, -0.5, 0)))
+
+            node.create_subscription(Observation, "/bench/ping", answer, CONTROL)
+            deadline = time.monotonic() + duration + 60.0
+            while time.monotonic() < deadline and rclpy.ok():
+                executor.spin_once(timeout_sec=0.1)
+            return 0
+        got: list[int] = []
+        pub = node.create_publisher(Observation, "/bench/ping", CONTROL)
+        sub = node.create_subscription(HybridAction, "/bench/pong",
+                                       lambda m: got.append(m.step_id), CONTROL)
+        deadline = time.monotonic() + 30.0
+        while (pub.get_subscription_count() < 1 or sub.get_publisher_count() < 1) and (
+                time.monotonic() < deadline):
+            executor.spin_once(timeout_sec=0.05)
+        rtts: list[float] = []
+        k = 0
+        start = time.perf_counter()
+        while time.perf_counter() - start < duration:
+            sent = time.perf_counter()
+            pub.publish(cv.build_observation(cv.ObservationData(
+                0, k, obs, 0.5, np.zeros(NUM_COSTS)), obs_dim=OBS_DIM))
+            limit = sent + 1.0
+            while (not got or got[-1] != k) and time.perf_counter() < limit:
+                executor.spin_once(timeout_sec=0.5)
+            rtts.append(time.perf_counter() - sent)
+            k += 1
+        wall = time.perf_counter() - start
+        warm = np.asarray(rtts[len(rtts) // 10:])  # drop the first 10 %
+        print(json.dumps({"round_trips": len(rtts), "per_s": len(rtts) / wall,
+                          "mean_ms": 1e3 * float(warm.mean()),
+                          "p50_ms": 1e3 * float(np.percentile(warm, 50)),
+                          "p99_ms": 1e3 * float(np.percentile(warm, 99))}))
+        return 0
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def ping_pong(executor: str, duration: float, env: dict[str, str]) -> dict[str, Any]:
+    cmd = [sys.executable, __file__, "--role"]
+    pong = subprocess.Popen([*cmd, "pong", "--executor", executor, "--window", str(duration)],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        ping = subprocess.run([*cmd, "ping", "--executor", executor, "--window", str(duration)],
+                              env=env, capture_output=True, text=True, timeout=duration + 90)
+    finally:
+        pong.terminate()  # our own child, by its PID (SIGTERM)
+        pong.wait(timeout=15)
+    if ping.returncode != 0:
+        raise RuntimeError(f"ping failed: {ping.stderr[-2000:]}")
+    return json.loads(ping.stdout.strip().splitlines()[-1])
+
+
+# ---------------------------------------------------------------------------- the graph
+def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[str, str]
+              ) -> dict[str, Any]:
+    import yaml
+
+    from chpo_ros.graph import training_graph
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-ros-lockstep-"))
+    train = {"rollout_steps": 60_000, "total_steps": 10**9, "torch_threads": 1,
+             "executor": executor}
+    graph = training_graph("moving", num_envs=num_envs, out_dir=str(tmp / "run"), train=train,
+                           sim={"stats_period": window, "executor": executor},
+                           record_bag=bag)
+    for node in graph["nodes"]:
+        node["params"].setdefault("executor", executor)
+        node["params"]["stats_period"] = window if node["executable"] == "chpo-sim" else 0.0
+    graph["nodes"][0]["params"]["tensorboard"] = False
+    graph["exit_on"] = []
+    path = tmp / "graph.yaml"
+    path.write_text(yaml.safe_dump(graph))
+    duration = 2 * window + 0.5 * window  # warm-up window, measured window, margin
+    proc = subprocess.run([sys.executable, "-m", "chpo_ros.launch", str(path), "--duration",
+                           str(duration)], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=duration + 180)
+    out = proc.stdout + proc.stderr
+    per_env: dict[str, list[dict[str, float]]] = {}
+    for m in STATS_LINE.finditer(out):
+        per_env.setdefault(m["node"], []).append(
+            {k: float(m[k]) for k in ("t", "steps", "p50", "p99", "max", "n")})
+    if len(per_env) != num_envs or any(len(v) < 2 for v in per_env.values()):
+        raise RuntimeError(f"too few statistics lines (exit {proc.returncode}):\n"
+                           f"{out[-4000:]}")
+    rates, p50, p99 = [], [], []
+    for lines in per_env.values():
+        a, b = lines[-2], lines[-1]
+        rates.append((b["steps"] - a["steps"]) / (b["t"] - a["t"]))
+        p50.append(b["p50"])
+        p99.append(b["p99"])
+    return {"envs": num_envs, "steps_per_s": sum(rates), "steps_per_s_per_env": min(rates),
+            "p50_ms": max(p50), "p99_ms": max(p99), "bag": bag, "executor": executor,
+            "window_s": window}
+
+
+def write_results(results: dict[str, Any], out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "ros_lockstep.json").write_text(json.dumps(results, indent=2))
+    pp = results["ping_pong"]
+    lines = [
+        "# Lockstep through the ROS nodes vs a bare rclpy ping-pong",
+        "",
+        f"Measured {results['date']} ({results['executor']} executor, {results['window_s']} s "
+        f"windows, bag {'on' if results['bag'] else 'off'}; load average "
+        f"{results['load_average']}).",
+        "",
+        "| run | env steps/s | round trip p50 | p99 | cost per step / ping-pong |",
+        "|---|---:|---:|---:|---:|",
+        f"| bare ping-pong | {pp['per_s']:.0f} round trips/s | {pp['p50_ms']:.3f} ms | "
+        f"{pp['p99_ms']:.3f} ms | 1.00 |",
+    ]
+    for g in results["graphs"]:
+        ratio = (1e3 / g["steps_per_s_per_env"]) / pp["mean_ms"]
+        lines.append(f"| sim x{g['envs']} + policy (+ recorder, learner) | "
+                     f"{g['steps_per_s']:.0f} | {g['p50_ms']:.3f} ms | {g['p99_ms']:.3f} ms | "
+                     f"{ratio:.2f} |")
+    lines += ["", "Goals: >= 1500 steps/s for one env, p99 <= 1 ms, cost per step <= 2x "
+              "ping-pong. The round trip of the graph includes the policy's inference."]
+    (out / "ros_lockstep.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--window", type=float, default=10.0,
+                        help="seconds per measurement window (each graph runs ~2.5 windows)")
+    parser.add_argument("--envs", type=int, nargs="+", default=[1, 4])
+    parser.add_argument("--executor", default="single", choices=("single", "events"))
+    parser.add_argument("--bag", action="store_true", help="the recorder also writes its bag")
+    parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
+    parser.add_argument("--role", choices=("ping", "pong"), help=argparse.SUPPRESS)
+    opts = parser.parse_args()
+    if opts.role:
+        return _pingpong_node(opts.role, opts.executor, opts.window)
+    env = ros_env()
+    os.environ.update(env)
+    results: dict[str, Any] = {
+        "date": time.strftime("%Y-%m-%d %H:%M"), "executor": opts.executor,
+        "window_s": opts.window, "bag": opts.bag,
+        "load_average": [round(x, 2) for x in os.getloadavg()],
+        "ping_pong": ping_pong(opts.executor, opts.window, env),
+        "graphs": [graph_run(n, opts.window, opts.executor, opts.bag, env) for n in opts.envs],
+    }
+    write_results(results, Path(opts.out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

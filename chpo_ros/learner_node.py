@@ -1,0 +1,305 @@
+"""``chpo-learner``: trains CHPO from recorded transitions with the headless code path.
+
+    chpo-learner --ros-args -p env_namespaces:="['/env_0']" -p out_dir:=runs/ros_moving \\
+        -p task:=moving -p seed:=0 -p rollout_steps:=200
+
+It listens to the recorder's ``transition`` topic (RELIABLE, depth 10000) and each env's
+latched ``task_spec`` (refusing an env whose spec does not match the network), and is never
+on the control path: the sims and the policy do not wait for it except through the
+policy's on-policy pause. Per epoch:
+
+1. :class:`~chpo_ros.rollout_assembly.RolloutAssembler` collects ``rollout_steps``
+   transitions per env of the *current* policy version (older ones are counted as stale and
+   logged, fallback steps are not used) and orders them by ``(episode_id, step_id)``;
+2. exactly headless ``CHPO.train_epoch``'s steps: ``cost_estimator.start_epoch()``, then
+   for each row ``t`` ``CHPO.record_step(t, obs_t, PolicyOutput(k, p, behaviour log-probs,
+   *model.values(obs_t)), ...)`` (the critics' values of the ``N`` envs in one batch, as
+   ``model.act`` computes them headless), ``finish_rollout(last_obs, tally)`` and
+   ``learn(...)``;
+3. ``checkpoint.pt`` in ``out_dir`` (written atomically, the headless format), then the
+   latched ``PolicyUpdate`` (version = epochs done, path, sha256, the epoch's statistics),
+   and a ``progress.csv`` row with the same keys as ``chpo train`` (plus TensorBoard).
+
+Before the first epoch it publishes version 0 (its initial weights, the same a fresh policy
+builds from the same seed) once its transition subscription has matched
+``wait_for_transition_publishers`` publishers: a policy in train mode answers nothing
+before that, so no transition is produced that the learner could miss. After
+``total_steps`` (or ``max_epochs``) it exits (``exit_when_done``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from chpo_msgs.msg import PolicyUpdate, Transition
+from chpo_msgs.msg import TaskSpec as TaskSpecMsg
+from rcl_interfaces.msg import SetParametersResult
+
+from chpo_core.algos.chpo import CHPO
+from chpo_core.checkpoint import save_checkpoint, sha256_of
+from chpo_core.config import TrainConfig
+from chpo_core.policy import PolicyOutput
+from chpo_core.training import ProgressLog
+from chpo_ros import interfaces as itf
+from chpo_ros.conversions import (
+    PolicyUpdateData,
+    build_policy_update,
+    parse_task_spec,
+    parse_transition,
+)
+from chpo_ros.params import declare_config, describe, option
+from chpo_ros.rollout_assembly import Rollout, RolloutAssembler
+from chpo_ros.runtime import ChpoNode, main_for
+from chpo_ros.train_params import TrainParams, train_config, updated_config
+
+START_PERIOD_S = 0.05
+START_GRACE_S = 0.3
+CHECKPOINT_NAME = "checkpoint.pt"
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """``chpo-learner`` parameters (plus the training parameters of :data:`TrainParams`)."""
+
+    env_namespaces: tuple[str, ...] = option(
+        (), "Namespaces of the envs to train on, e.g. ['/env_0', '/env_1'] (transitions are "
+        "matched by their frame_id, the namespace without '/'); empty: ['/env_0'].")
+    out_dir: str = option("", "Run folder (config.json, progress.csv, tb/, checkpoint.pt); "
+                          "empty: runs/ros_<task>_<date>_<time>.")
+    config_json: str = option("", "A TrainConfig JSON (a run's config.json) replacing the "
+                              "individual training parameters.")
+    transition_topic: str = option("/transition", "The recorder's Transition topic.")
+    policy_update_topic: str = option("/policy_update", "Topic of the published PolicyUpdate.")
+    wait_for_transition_publishers: int = option(
+        1, "Transition publishers (recorders) that must have matched before version 0 is "
+        "published.", low=0, high=1000)
+    max_epochs: int = option(0, "Stop after this many epochs (0: total_steps decides).",
+                             low=0, high=2**31 - 1)
+    exit_when_done: bool = option(True, "Exit once the last epoch's PolicyUpdate is out.")
+    tensorboard: bool = option(True, "Also write TensorBoard events to out_dir/tb.")
+    exit_on_mismatch: bool = option(False, "Exit (code 1) when a TaskSpec does not match.")
+    stats_period: float = option(10.0, "Seconds between waiting-status log lines (0: off).",
+                                 low=0.0, high=1e6)
+
+    def __post_init__(self) -> None:
+        for ns in self.env_namespaces:
+            if not ns.startswith("/"):
+                raise ValueError(f"parameter env_namespaces entries must be absolute, got {ns!r}")
+
+
+def run_epoch(algo: CHPO, rollout: Rollout, rollout_seconds: float = float("nan")
+              ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """One headless epoch (``CHPO.train_epoch``) on an assembled rollout; returns the
+    ``progress.csv`` row and the episode statistics."""
+    algo.cost_estimator.start_epoch()
+    for t in range(len(rollout.obs)):
+        obs = rollout.obs[t]
+        v_r, v_c = algo.model.values(obs)
+        out = PolicyOutput(rollout.k[t], rollout.p[t], rollout.log_prob_discrete[t],
+                           rollout.log_prob_continuous[t], v_r, v_c)
+        algo.record_step(t, obs, out, rollout.reward[t], rollout.cost[t], rollout.terminated[t],
+                         rollout.truncated[t], rollout.final_obs[t])
+    batch, stats = algo.finish_rollout(rollout.last_obs, rollout.episodes)
+    return algo.learn(batch, stats, rollout_seconds), stats
+
+
+class LearnerNode(ChpoNode):
+    """The CHPO learner node (module docstring)."""
+
+    def __init__(self, node_name: str = "chpo_learner", **kwargs: Any):
+        super().__init__(node_name, **kwargs)
+        self.cfg = cfg = declare_config(self, LearnerConfig)
+        params = declare_config(self, TrainParams)
+        namespaces = list(cfg.env_namespaces) or ["/env_0"]
+        self.env_index = {ns.strip("/"): i for i, ns in enumerate(namespaces)}
+        self.train_cfg: TrainConfig = train_config(params, len(namespaces), cfg.config_json)
+        self.algo = CHPO(self.train_cfg)
+        self._pending_cfg: TrainConfig | None = None
+        spec = self.algo.task.spec
+        self.out = Path(cfg.out_dir) if cfg.out_dir else Path("runs") / time.strftime(
+            f"ros_{self.train_cfg.task}_%Y%m%d_%H%M%S")
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "config.json").write_text(json.dumps(self.train_cfg.to_dict(), indent=2))
+        self.log = ProgressLog(self.out, keep_epochs=0, tensorboard=cfg.tensorboard)
+        tc = self.train_cfg
+        assert tc.total_steps is not None
+        self.total_epochs = (cfg.max_epochs if cfg.max_epochs
+                             else math.ceil(tc.total_steps / tc.steps_per_epoch))
+        self.assembler = RolloutAssembler(len(namespaces), tc.rollout_steps, spec.num_costs)
+        self.spec_ok: dict[str, bool | None] = dict.fromkeys(self.env_index)
+        for ns in namespaces:
+            name = ns.strip("/")
+            self.create_subscription(
+                TaskSpecMsg, f"{ns.rstrip('/')}/{itf.TASK_SPEC}",
+                lambda msg, name=name: self._on_spec(name, msg), itf.LATCHED)
+        self.transition_sub = self.create_subscription(
+            Transition, cfg.transition_topic, self._on_transition, itf.TRANSITIONS,
+            qos_overriding_options=itf.QOS_OVERRIDES)
+        self.update_pub = self.create_publisher(PolicyUpdate, cfg.policy_update_topic,
+                                                itf.LATCHED)
+        self.started = False
+        self.started_at = 0.0
+        self.collect_started = 0.0
+        self.unknown_envs = 0
+        self._matched_at: float | None = None
+        self._start_timer = self.create_timer(START_PERIOD_S, self._try_start)
+        if cfg.stats_period > 0:
+            self.create_timer(cfg.stats_period, self._log_waiting)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(
+            f"training {tc.algo} on {tc.task!r}: {len(namespaces)} env(s) x "
+            f"{tc.rollout_steps} steps per epoch, {self.total_epochs} epoch(s), into {self.out}")
+
+    # -- start-up -------------------------------------------------------------------------
+    def _on_spec(self, name: str, msg: TaskSpecMsg) -> None:
+        try:
+            problems = parse_task_spec(msg).mismatches(self.algo.task.spec)
+        except ValueError as err:
+            problems = [f"invalid TaskSpec: {err}"]
+        self.spec_ok[name] = not problems
+        if problems:
+            self.get_logger().error(f"[{name}] TaskSpec does not match the network, not "
+                                    f"training: {'; '.join(problems)}")
+            if self.cfg.exit_on_mismatch:
+                self.exit_code = 1
+                self.finished = True
+
+    def _try_start(self) -> None:
+        if not all(self.spec_ok.values()):
+            return
+        if self.transition_sub.get_publisher_count() < self.cfg.wait_for_transition_publishers:
+            self._matched_at = None
+            return
+        # This side has matched the recorder's writer; give the writer the same moment to
+        # match this reader (discovery exchanges both at once), so the first transition
+        # cannot be sent before it counts this subscription.
+        now = time.monotonic()
+        if self._matched_at is None:
+            self._matched_at = now
+        if now - self._matched_at < START_GRACE_S:
+            return
+        self.destroy_timer(self._start_timer)
+        self.started = True
+        self.started_at = self.collect_started = time.perf_counter()
+        self._publish_version(None)
+        self.get_logger().info("version 0 published; collecting")
+        self._maybe_update()
+
+    def _log_waiting(self) -> None:
+        if not self.started:
+            missing = [n for n, ok in self.spec_ok.items() if not ok]
+            self.get_logger().info(f"waiting: TaskSpec of {missing}" if missing else
+                                   "waiting for the recorder's transition topic")
+            return
+        self.get_logger().info(
+            f"version {self.assembler.version}: usable transitions per env "
+            f"{self.assembler.counts()} of {self.assembler.rollout_steps}; "
+            f"{self.assembler.stats.as_dict()}")
+
+    # -- training -------------------------------------------------------------------------
+    def _on_transition(self, msg: Transition) -> None:
+        env = self.env_index.get(msg.header.frame_id)
+        if env is None:
+            self.unknown_envs += 1
+            self.get_logger().warning(f"transition of unknown env {msg.header.frame_id!r} "
+                                      f"ignored", throttle_duration_sec=5.0)
+            return
+        if self.spec_ok[msg.header.frame_id] is False or self.finished:
+            return
+        kind = self.assembler.add(env, parse_transition(msg, copy=True))
+        if kind == "stale":
+            self.get_logger().info(
+                f"stale transition (version {msg.policy_version} < "
+                f"{self.assembler.version}) not used", throttle_duration_sec=5.0)
+        self._maybe_update()
+
+    def _maybe_update(self) -> None:
+        if not self.started or self.finished or not self.assembler.ready():
+            return
+        if self._pending_cfg is not None:
+            self._apply_config(self._pending_cfg)
+        num_stale = self.assembler.epoch_stale
+        rollout = self.assembler.take()
+        row, stats = run_epoch(self.algo, rollout, time.perf_counter() - self.collect_started)
+        elapsed = time.perf_counter() - self.started_at
+        row["time/elapsed"] = elapsed
+        row["time/steps_per_second"] = self.algo.global_step / max(elapsed, 1e-9)
+        self.log.append(row)
+        self.assembler.advance(self.algo.epoch)
+        self._publish_version(row, stats, num_stale=num_stale)
+        self.collect_started = time.perf_counter()
+        self.get_logger().info(
+            f"epoch {self.algo.epoch}/{self.total_epochs}: {row['switch/branch']} update, "
+            f"reward {row['charts/episodic_return']:.3f}, cost estimate "
+            f"{row['switch/cost_estimate']:.3f} ({row['charts/episodes']} episode(s)); "
+            f"update {row['time/update_s']:.2f} s")
+        if self.algo.epoch >= self.total_epochs and self.cfg.exit_when_done:
+            self.finished = True
+
+    def _publish_version(self, row: dict[str, Any] | None, stats: dict[str, Any] | None = None,
+                         num_stale: int = 0) -> None:
+        algo = self.algo
+        path = save_checkpoint(algo.state_dict(), self.out / CHECKPOINT_NAME).resolve()
+        names = algo.task.spec.cost_names
+        estimate = np.full(len(names), np.nan)
+        if row is not None:
+            estimate = np.array([row[f"switch/cost_estimate{'' if i == 0 else '_' + n}"]
+                                 for i, n in enumerate(names)], dtype=np.float64)
+        self.update_pub.publish(build_policy_update(PolicyUpdateData(
+            version=algo.epoch, checkpoint_path=str(path), sha256=sha256_of(path),
+            epoch=algo.epoch, global_step=algo.global_step,
+            cost_update=bool(row is not None and row["switch/branch"] == "cost"),
+            episodic_cost_estimate=estimate,
+            episodic_reward=float(stats["episodic_return"]) if stats else float("nan"),
+            num_episodes=int(stats["episodes"]) if stats else 0,
+            num_transitions_used=algo.config.steps_per_epoch if row is not None else 0,
+            num_stale_transitions=num_stale, stamp_ns=self.get_clock().now().nanoseconds),
+            num_costs=len(names)))
+
+    # -- runtime parameters ---------------------------------------------------------------
+    def _on_set_parameters(self, parameters: list[Any]) -> SetParametersResult:
+        try:
+            new = updated_config(self._pending_cfg or self.algo.config, parameters)
+        except ValueError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        if new is not (self._pending_cfg or self.algo.config):
+            self._pending_cfg = new
+            self.get_logger().info("training parameters changed; applied at the next epoch")
+        return SetParametersResult(successful=True)
+
+    def _apply_config(self, cfg: TrainConfig) -> None:
+        algo = self.algo
+        if cfg.learning_rate != algo.config.learning_rate:
+            for group in algo.optimizer.param_groups:
+                group["lr"] = cfg.learning_rate
+        algo.config = cfg
+        assert cfg.total_steps is not None
+        if not self.cfg.max_epochs:
+            self.total_epochs = math.ceil(cfg.total_steps / cfg.steps_per_epoch)
+        self._pending_cfg = None
+        (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+
+    def on_stop(self, spin: Callable[[float], None]) -> None:
+        self.log.close()
+        stats = self.assembler.stats.as_dict()
+        self.get_logger().info(f"stopped after {self.algo.epoch} epoch(s): {stats}, "
+                               f"unknown env {self.unknown_envs}")
+
+
+def main(args: list[str] | None = None) -> int:
+    return main_for(LearnerNode, args, help_text=(
+        f"{__doc__}\nParameters:\n{describe(LearnerConfig)}\n"
+        f"Training parameters (TrainConfig; settable ones apply at the next epoch):\n"
+        f"{describe(TrainParams)}"))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

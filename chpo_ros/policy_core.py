@@ -1,0 +1,233 @@
+"""The policy node's decisions as a pure class (no rclpy): what to answer, when, with what.
+
+:class:`PolicyCore` owns the network, the sampling generator and the policy version. The
+node hands it every observation of env ``i`` (already checked against the TaskSpec) and
+every verified weight update; it returns the ``(env index, ActionData)`` pairs to publish.
+
+**Answers.** A non-terminal ``Observation(e, k)`` is answered with ``HybridAction(e, k)``:
+``k, p`` from :meth:`HybridActorCritic.act` (sampled with the core's ``torch.Generator``
+seeded with ``seed``, or the mode when ``deterministic``), its behaviour log-probabilities,
+the current ``policy_version`` and ``source = SOURCE_POLICY``. Terminal observations are
+never answered. A newer observation of an env replaces a pending (unanswered) one.
+
+**Batching** (``batch_envs``): the observations of every env that may answer are acted on
+in *one* call, rows in env order, as soon as each of them has one pending. In lockstep
+training every env is then at the same rollout step, so the calls (and the generator's
+draws) are exactly headless ``CHPO.collect_rollout``'s ``model.act(obs (N, D))``. Without
+it, each observation is answered on arrival (batch of one).
+
+**The on-policy pause** (``rollout_steps > 0``, training): an env that has had
+``rollout_steps`` *used* answers under the current version is held: its next observation
+waits until a newer version comes in (:meth:`update`), which resets every count. An answer
+is used unless the sim did not apply it: the next observation of that env says
+``fallback_applied`` (timeout or rejection), or the step was cut (the env moved on to
+another step, e.g. ``reset_task``). Those answers make no on-policy transition, so they are
+not counted: the learner, which uses policy-sourced transitions of the current version
+only, then still gets exactly ``rollout_steps`` per env.
+
+**Waiting for the learner** (``wait_for_update``): nothing is answered until the first
+update with a version >= the core's own arrives (the learner publishes its initial weights
+as soon as it listens to the recorder, so no transition is produced before it can be
+received). Weights are only ever swapped between answers (the node's callbacks run one at a
+time).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+
+from chpo_core.policy import HybridActorCritic, PolicyOutput
+from chpo_ros.conversions import SOURCE_POLICY, ActionData, ObservationData
+
+
+class NetworkShape(NamedTuple):
+    """What a TaskSpec must match (``SpecInfo.mismatches`` reads these attributes)."""
+
+    obs_dim: int
+    num_discrete: int
+    num_params: int
+    num_costs: int
+    param_mask: np.ndarray
+
+    @classmethod
+    def of(cls, model: HybridActorCritic) -> NetworkShape:
+        return cls(model.obs_dim, model.num_discrete, model.num_params, model.num_costs,
+                   model.param_mask.numpy().astype(bool))
+
+
+@dataclass
+class PolicyStats:
+    """Counters of a policy core (logged by the node)."""
+
+    observations: int = 0
+    answered: int = 0
+    act_calls: int = 0
+    terminal: int = 0
+    """Terminal observations (never answered)."""
+    superseded: int = 0
+    """Pending observations replaced by a newer one of the same env (the sim moved on)."""
+    old_observations: int = 0
+    """Observations not newer than the last answered step of their env (ignored)."""
+    unused_answers: int = 0
+    """Answers the sim did not apply (fallback_applied next) or whose step was cut."""
+    held: int = 0
+    """Observations that had to wait for a new policy version (the on-policy pause)."""
+    updates: int = 0
+    ignored_updates: int = 0
+    """Updates whose version was not newer than the current one."""
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+@dataclass
+class EpisodeMeter:
+    """Undiscounted episode totals seen in the observations of one env (for the logs)."""
+
+    num_costs: int
+    reward: float = 0.0
+    costs: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    length: int = 0
+
+    def __post_init__(self) -> None:
+        self.costs = np.zeros(self.num_costs)
+
+    def observe(self, obs: ObservationData) -> tuple[float, np.ndarray, int, bool] | None:
+        """Accumulate ``obs``; at an episode end return ``(return, costs, length, success)``."""
+        if obs.step_id == 0:
+            self.reward, self.costs, self.length = 0.0, np.zeros(self.num_costs), 0
+            return None
+        self.reward += obs.reward
+        if len(obs.costs) == self.num_costs:
+            self.costs = self.costs + obs.costs
+        self.length += 1
+        if obs.done:
+            return self.reward, self.costs.copy(), self.length, bool(obs.success)
+        return None
+
+
+class PolicyCore:
+    """Answers observations of ``num_envs`` envs (see the module docstring)."""
+
+    def __init__(self, model: HybridActorCritic, num_envs: int, *, version: int = 0,
+                 seed: int = 0, deterministic: bool = False, rollout_steps: int = 0,
+                 batch_envs: bool = False, wait_for_update: bool = False):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if rollout_steps < 0:
+            raise ValueError(f"rollout_steps must be >= 0, got {rollout_steps}")
+        self.model = model
+        self.num_envs = num_envs
+        self.version = int(version)
+        self.generator = torch.Generator().manual_seed(int(seed))
+        self.deterministic = bool(deterministic)
+        self.rollout_steps = int(rollout_steps)
+        self.batch_envs = bool(batch_envs)
+        self.active = not wait_for_update
+        """False until the first update arrives (``wait_for_update``)."""
+        self.stats = PolicyStats()
+        self.used = [0] * num_envs
+        """Used answers per env under the current version."""
+        self._pending: list[ObservationData | None] = [None] * num_envs
+        self._last: list[tuple[int, int, int] | None] = [None] * num_envs
+        """``(episode, step, version)`` of the env's last answer, until its outcome is known."""
+        self._newest: list[tuple[int, int] | None] = [None] * num_envs
+
+    # -- state ---------------------------------------------------------------------------
+    def held(self, env: int) -> bool:
+        """Whether env ``env`` waits for a new version (the on-policy pause)."""
+        return not self.active or bool(self.rollout_steps and
+                                       self.used[env] >= self.rollout_steps)
+
+    @property
+    def pending(self) -> list[ObservationData | None]:
+        return list(self._pending)
+
+    def accepts(self, version: int) -> bool:
+        """Whether an update to ``version`` would be applied."""
+        return version > self.version or (not self.active and version == self.version)
+
+    # -- inputs --------------------------------------------------------------------------
+    def observe(self, env: int, obs: ObservationData) -> list[tuple[int, ActionData]]:
+        """A (checked) observation of env ``env``; returns the answers to publish now."""
+        self.stats.observations += 1
+        key = (int(obs.episode_id), int(obs.step_id))
+        newest = self._newest[env]
+        if newest is not None and key <= newest:
+            self.stats.old_observations += 1
+            return []
+        self._newest[env] = key
+        last = self._last[env]
+        if last is not None:
+            e, k, version = last
+            follows = key == (e, k + 1)
+            if (not follows or obs.fallback_applied) and version == self.version:
+                self.used[env] -= 1  # the sim did not apply it: no on-policy transition
+                self.stats.unused_answers += 1
+            self._last[env] = None
+        if obs.done:
+            self.stats.terminal += 1
+            if self._pending[env] is not None:  # cannot happen in lockstep; be safe
+                self._pending[env] = None
+                self.stats.superseded += 1
+            return self._release()
+        if self._pending[env] is not None:
+            self.stats.superseded += 1
+        was_held = self.held(env)
+        self._pending[env] = obs
+        out = self._release()
+        if was_held and self._pending[env] is not None:
+            self.stats.held += 1
+        return out
+
+    def update(self, version: int, model_state: dict[str, Any]) -> list[tuple[int, ActionData]]:
+        """New weights (already verified and loaded with ``weights_only``); returns the
+        answers that were waiting for them."""
+        if not self.accepts(version):
+            self.stats.ignored_updates += 1
+            return []
+        self.model.load_state_dict(model_state)
+        self.version = int(version)
+        self.active = True
+        self.used = [0] * self.num_envs
+        self.stats.updates += 1
+        return self._release()
+
+    # -- answering -----------------------------------------------------------------------
+    def _release(self) -> list[tuple[int, ActionData]]:
+        if not self.active:
+            return []
+        free = [i for i in range(self.num_envs) if not self.held(i)]
+        if self.batch_envs:
+            if not free or any(self._pending[i] is None for i in free):
+                return []
+            return self._answer(free)
+        out: list[tuple[int, ActionData]] = []
+        for i in free:
+            if self._pending[i] is not None:
+                out += self._answer([i])
+        return out
+
+    def _answer(self, envs: list[int]) -> list[tuple[int, ActionData]]:
+        rows = [self._pending[i] for i in envs]
+        assert all(r is not None for r in rows)
+        obs = np.stack([r.obs for r in rows])  # type: ignore[union-attr]
+        out: PolicyOutput = self.model.act(obs, deterministic=self.deterministic,
+                                           generator=self.generator)
+        self.stats.act_calls += 1
+        answers = []
+        for j, (i, row) in enumerate(zip(envs, rows, strict=True)):
+            assert row is not None
+            e, k = int(row.episode_id), int(row.step_id)
+            answers.append((i, ActionData(
+                e, k, int(out.k[j]), out.p[j], float(out.log_prob_discrete[j]),
+                float(out.log_prob_continuous[j]), self.version, SOURCE_POLICY)))
+            self._pending[i] = None
+            self._last[i] = (e, k, self.version)
+            self.used[i] += 1
+            self.stats.answered += 1
+        return answers

@@ -1,0 +1,356 @@
+"""``chpo-policy``: the CHPO policy node, answering observations with hybrid actions.
+
+    chpo-policy --ros-args -p env_namespaces:="['/env_0']" -p checkpoint:=runs/x/checkpoint.pt
+    chpo-policy --ros-args -p env_namespaces:="['/env_0', '/env_1']" -p task:=moving -p seed:=0
+
+Two modes (``mode``, default ``auto``: ``eval`` with a ``checkpoint``, else ``train``):
+
+* ``eval``: the network of ``checkpoint`` (loaded with ``weights_only=True``), answering
+  every non-terminal observation at once; ``deterministic`` defaults to true.
+* ``train``: a fresh network built exactly as headless ``CHPO(config)`` builds it
+  (``torch.manual_seed(seed)`` first; the training parameters, or ``config_json``), or the
+  ``checkpoint``'s. It waits for the learner's first ``PolicyUpdate`` before answering,
+  answers the envs of one rollout step in one batch, and pauses an env after
+  ``rollout_steps`` used answers until the next version is in (the on-policy pause, see
+  :mod:`chpo_ros.policy_core`); ``deterministic`` defaults to false.
+
+Per env namespace it subscribes ``task_spec`` (latched) and ``observation`` and publishes
+``action``; an env whose TaskSpec does not match the network (obs_dim, K, P, param_mask,
+number of costs) is refused: the mismatching fields are logged and its observations are
+not answered (``exit_on_mismatch``: the node exits with code 1). The first answer to an env
+waits until its action publisher has matched ``wait_for_action_subscribers`` subscriptions
+(the sim and the recorder). ``PolicyUpdate`` (latched, ``policy_update_topic``) swaps the
+weights between answers, after the file's sha256 matched the message (the bytes that were
+hashed are the bytes loaded, with ``weights_only=True``); a wrong digest, an unreadable
+file or a network of another shape is logged and ignored. Sampling uses a
+``torch.Generator`` seeded with ``seed`` (headless ``CHPO.sample_generator``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from chpo_msgs.msg import HybridAction, Observation, PolicyUpdate
+from chpo_msgs.msg import TaskSpec as TaskSpecMsg
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+
+from chpo_core.checkpoint import load_checkpoint, load_policy
+from chpo_core.config import TrainConfig
+from chpo_core.policy import HybridActorCritic
+from chpo_core.tasks import make_task
+from chpo_ros import interfaces as itf
+from chpo_ros.conversions import (
+    ActionData,
+    build_action,
+    parse_observation,
+    parse_policy_update,
+    parse_task_spec,
+)
+from chpo_ros.params import declare_config, describe, option
+from chpo_ros.policy_core import EpisodeMeter, NetworkShape, PolicyCore
+from chpo_ros.runtime import ChpoNode, main_for
+from chpo_ros.train_params import FixedTrainParams, train_config
+
+GATE_PERIOD_S = 0.01
+MAX_CHECKPOINT_BYTES = 1 << 30
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """``chpo-policy`` parameters (plus the training parameters of :data:`TrainParams`)."""
+
+    env_namespaces: tuple[str, ...] = option(
+        (), "Namespaces of the envs to answer, e.g. ['/env_0', '/env_1']; empty: this "
+        "node's own namespace.")
+    checkpoint: str = option("", "Checkpoint to load (weights_only); empty: a fresh network "
+                             "from the training parameters (or config_json).")
+    config_json: str = option("", "A TrainConfig JSON (a run's config.json) replacing the "
+                              "individual training parameters.")
+    mode: str = option("auto", "train (wait for the learner, batch the envs, pause after "
+                       "rollout_steps per env) or eval (answer at once); auto: eval with a "
+                       "checkpoint, else train.", choices=("auto", "train", "eval"))
+    batch_envs: bool = option(True, "Train mode: act on the envs of one rollout step in one "
+                              "batch, as headless training does.")
+    wait_for_learner: bool = option(True, "Train mode: answer nothing before the learner's "
+                                    "first PolicyUpdate.")
+    initial_version: int = option(-1, "Policy version of the initial weights (-1: the "
+                                  "checkpoint's epoch, 0 for a fresh network).",
+                                  low=-1, high=2**32 - 1)
+    policy_update_topic: str = option("/policy_update", "Topic of the learner's PolicyUpdate.")
+    wait_for_action_subscribers: int = option(
+        1, "Action subscriptions (the sim and the recorder) an env's action publisher must "
+        "have matched before its first answer.", low=0, high=1000)
+    exit_on_mismatch: bool = option(False, "Exit (code 1) when a TaskSpec does not match.")
+    stats_period: float = option(10.0, "Seconds between statistics log lines (0: off).",
+                                 low=0.0, high=1e6)
+
+    def __post_init__(self) -> None:
+        for ns in self.env_namespaces:
+            if not ns.startswith("/"):
+                raise ValueError(f"parameter env_namespaces entries must be absolute, got {ns!r}")
+
+
+def fresh_model(cfg: TrainConfig) -> HybridActorCritic:
+    """The network headless ``CHPO(cfg)`` starts from (same seed, same construction)."""
+    torch.manual_seed(cfg.seed)
+    spec = make_task(cfg.task, **cfg.task_kwargs()).spec
+    model = HybridActorCritic(spec.obs_dim, spec.num_discrete, spec.num_params, spec.num_costs,
+                              spec.param_mask, log_std_init=cfg.log_std_init,
+                              normalize_obs=cfg.normalize_obs)
+    return model.eval()
+
+
+def verified_state(path: str, sha256: str) -> dict[str, Any]:
+    """The checkpoint at ``path`` if its sha256 is ``sha256`` (``ValueError`` otherwise),
+    loaded from the very bytes that were hashed, with ``weights_only=True``."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read(MAX_CHECKPOINT_BYTES + 1)
+    except OSError as err:
+        raise ValueError(f"cannot read {path!r}: {err}") from None
+    if len(data) > MAX_CHECKPOINT_BYTES:
+        raise ValueError(f"{path!r} is larger than {MAX_CHECKPOINT_BYTES} bytes")
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != sha256:
+        raise ValueError(f"sha256 of {path!r} is {digest}, the message says {sha256}")
+    try:
+        state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as err:  # UnpicklingError for anything but weights, ...
+        raise ValueError(f"cannot load {path!r} with weights_only=True: {err}") from None
+    if not isinstance(state, dict) or "model" not in state or "architecture" not in state:
+        raise ValueError(f"{path!r} is not a CHPO checkpoint (no model / architecture)")
+    return state
+
+
+class _Env:
+    def __init__(self, index: int, ns: str, name: str):
+        self.index, self.ns, self.name = index, ns, name
+        self.ok: bool | None = None
+        """None: no TaskSpec yet; False: refused (mismatch); True: serving."""
+        self.problems: list[str] = []
+        """Why the TaskSpec was refused."""
+        self.obs_dim = 0
+        self.num_costs = 0
+        self.gated = False
+        self.queue: list[Observation] = []
+        self.pub: Any = None
+        self.meter: EpisodeMeter | None = None
+        self.episodes: list[tuple[float, np.ndarray, int, bool]] = []
+
+
+class PolicyNode(ChpoNode):
+    """The CHPO policy node (module docstring)."""
+
+    def __init__(self, node_name: str = "chpo_policy", **kwargs: Any):
+        super().__init__(node_name, **kwargs)
+        self.cfg = cfg = declare_config(self, PolicyConfig)
+        params = declare_config(self, FixedTrainParams)
+        namespaces = list(cfg.env_namespaces) or [self.get_namespace()]
+        self.mode = cfg.mode if cfg.mode != "auto" else ("eval" if cfg.checkpoint else "train")
+        train = self.mode == "train"
+        desc = ParameterDescriptor(
+            description="Answer with the mode of the policy instead of a sample (default: "
+            "true in eval mode, false in train mode).", type=ParameterType.PARAMETER_BOOL,
+            read_only=True)
+        deterministic = self.declare_parameter("deterministic", not train, desc).value
+        self.train_cfg: TrainConfig | None = None
+        if cfg.config_json or not cfg.checkpoint or train:
+            self.train_cfg = train_config(params, len(namespaces), cfg.config_json)
+        seed = self.train_cfg.seed if self.train_cfg is not None else params.seed
+        torch.set_num_threads(self.train_cfg.torch_threads if self.train_cfg is not None
+                              else params.torch_threads)
+        if cfg.checkpoint:
+            try:
+                state = load_checkpoint(cfg.checkpoint)
+                model = load_policy(state)
+            except Exception as err:
+                raise ValueError(f"parameter checkpoint: cannot load {cfg.checkpoint!r}: "
+                                 f"{err}") from None
+            version = int(state.get("counters", {}).get("epoch", 0))
+        else:
+            assert self.train_cfg is not None
+            model, version = fresh_model(self.train_cfg), 0
+        if cfg.initial_version >= 0:
+            version = cfg.initial_version
+        self.shape = NetworkShape.of(model)
+        self.architecture = model.architecture()
+        self.core = PolicyCore(
+            model, len(namespaces), version=version, seed=seed, deterministic=deterministic,
+            rollout_steps=self.train_cfg.rollout_steps if train and self.train_cfg else 0,
+            batch_envs=train and cfg.batch_envs, wait_for_update=train and cfg.wait_for_learner)
+
+        self.envs: list[_Env] = []
+        for i, ns in enumerate(namespaces):
+            name = ns.strip("/") or self.get_name()
+            env = _Env(i, ns, name)
+            prefix = f"{ns.rstrip('/')}/" if cfg.env_namespaces else ""
+            env.pub = self.create_publisher(HybridAction, prefix + itf.ACTION, itf.CONTROL,
+                                            qos_overriding_options=itf.QOS_OVERRIDES)
+            self.create_subscription(TaskSpecMsg, prefix + itf.TASK_SPEC,
+                                     lambda msg, env=env: self._on_spec(env, msg), itf.LATCHED)
+            self.create_subscription(Observation, prefix + itf.OBSERVATION,
+                                     lambda msg, env=env: self._on_obs(env, msg), itf.CONTROL,
+                                     qos_overriding_options=itf.QOS_OVERRIDES)
+            self.envs.append(env)
+        self._told_waiting = False
+        self.rejected_updates: list[str] = []
+        """Why PolicyUpdates were ignored (bad digest, unreadable file, other network)."""
+        self.create_subscription(PolicyUpdate, cfg.policy_update_topic, self._on_update,
+                                 itf.LATCHED)
+        self._gate_timer: Any = self.create_timer(GATE_PERIOD_S, self._open_gates)
+        if cfg.stats_period > 0:
+            self.create_timer(cfg.stats_period, self.log_stats)
+        source = cfg.checkpoint or "a fresh network"
+        self.get_logger().info(
+            f"{self.mode} mode, {'deterministic' if deterministic else 'stochastic'}, "
+            f"version {version} from {source}; envs {namespaces}"
+            + (f"; pause after {self.core.rollout_steps} steps per env" if train else ""))
+
+    # -- callbacks ------------------------------------------------------------------------
+    def _on_spec(self, env: _Env, msg: TaskSpecMsg) -> None:
+        try:
+            spec = parse_task_spec(msg)
+        except ValueError as err:
+            env.ok = False
+            env.problems = [str(err)]
+            self.get_logger().error(f"[{env.name}] invalid TaskSpec, not answering: {err}")
+            return
+        problems = spec.mismatches(self.shape)
+        env.problems = problems
+        if problems:
+            env.ok = False
+            env.queue.clear()
+            self.get_logger().error(
+                f"[{env.name}] TaskSpec {spec.task_name!r} does not match the network, "
+                f"refusing to answer: {'; '.join(problems)}")
+            if self.cfg.exit_on_mismatch:
+                self.exit_code = 1
+                self.finished = True
+            return
+        env.ok, env.obs_dim, env.num_costs = True, spec.obs_dim, spec.num_costs
+        env.meter = EpisodeMeter(spec.num_costs)
+        if self._gate_timer is None and not env.gated:
+            self._gate_timer = self.create_timer(GATE_PERIOD_S, self._open_gates)
+        self._open_gates()
+
+    def _on_obs(self, env: _Env, msg: Observation) -> None:
+        if env.ok is False:
+            return
+        if not env.gated:
+            env.queue.append(msg)
+            return
+        self._process(env, msg)
+
+    def _open_gates(self) -> None:
+        waiting = False
+        for env in self.envs:
+            if env.gated or env.ok is not True:
+                waiting = waiting or env.ok is None
+                continue
+            if env.pub.get_subscription_count() < self.cfg.wait_for_action_subscribers:
+                waiting = True
+                continue
+            env.gated = True
+            queue, env.queue = env.queue, []
+            for msg in queue:
+                self._process(env, msg)
+        if not waiting and self._gate_timer is not None:
+            self.destroy_timer(self._gate_timer)
+            self._gate_timer = None
+
+    def _process(self, env: _Env, msg: Observation) -> None:
+        try:
+            obs = parse_observation(msg, obs_dim=env.obs_dim, copy=True)
+        except ValueError as err:
+            self.get_logger().warning(f"[{env.name}] bad observation ignored: {err}",
+                                      throttle_duration_sec=1.0)
+            return
+        assert env.meter is not None
+        ended = env.meter.observe(obs)
+        if ended is not None:
+            env.episodes.append(ended)
+            self.get_logger().info(
+                f"[{env.name}] episode {obs.episode_id}: return {ended[0]:.3f}, cost "
+                f"{np.round(ended[1], 3).tolist()}, length {ended[2]}, success {ended[3]}")
+        answers = self.core.observe(env.index, obs)
+        if not self.core.active and not self._told_waiting:
+            self._told_waiting = True
+            self.get_logger().info(f"waiting for the learner's first PolicyUpdate on "
+                                   f"{self.cfg.policy_update_topic} before answering")
+        self._publish(answers)
+
+    def _on_update(self, msg: PolicyUpdate) -> None:
+        try:
+            data = parse_policy_update(msg)
+        except ValueError as err:
+            self.get_logger().error(f"PolicyUpdate ignored: {err}")
+            return
+        if not self.core.accepts(data.version):
+            self.core.stats.ignored_updates += 1
+            return
+        try:
+            state = verified_state(data.checkpoint_path, data.sha256)
+            if state["architecture"] != self.architecture:
+                raise ValueError(f"its network {state['architecture']} is not this node's "
+                                 f"{self.architecture}")
+        except ValueError as err:
+            self.rejected_updates.append(f"version {data.version}: {err}")
+            self.get_logger().error(f"PolicyUpdate version {data.version} ignored: {err}")
+            return
+        started = time.perf_counter()
+        answers = self.core.update(data.version, state["model"])
+        self.get_logger().info(
+            f"policy version {data.version} (epoch {data.epoch}, "
+            f"{'cost' if data.cost_update else 'reward'} update, episodic reward "
+            f"{data.episodic_reward:.3f}) swapped in {1e3 * (time.perf_counter() - started):.1f}"
+            f" ms")
+        self._publish(answers)
+
+    def _publish(self, answers: list[tuple[int, ActionData]]) -> None:
+        stamp = self.get_clock().now().nanoseconds
+        for i, action in answers:
+            env = self.envs[i]
+            env.pub.publish(build_action(action._replace(stamp_ns=stamp, frame_id=env.name)))
+
+    # -- logging --------------------------------------------------------------------------
+    def log_stats(self) -> None:
+        stats = ", ".join(f"{k}={v}" for k, v in self.core.stats.as_dict().items())
+        self.get_logger().info(f"version {self.core.version}: {stats}")
+
+    def episode_summary(self) -> dict[str, Any]:
+        """Mean return / cost / length / success over the episodes seen, all envs."""
+        eps = [e for env in self.envs for e in env.episodes]
+        if not eps:
+            return {"episodes": 0}
+        return {"episodes": len(eps), "return": float(np.mean([e[0] for e in eps])),
+                "cost": np.mean([e[1] for e in eps], axis=0).tolist(),
+                "length": float(np.mean([e[2] for e in eps])),
+                "success_rate": float(np.mean([e[3] for e in eps]))}
+
+    def on_stop(self, spin: Callable[[float], None]) -> None:
+        self.log_stats()
+        summary = self.episode_summary()
+        if summary["episodes"]:
+            self.get_logger().info(
+                f"{summary['episodes']} episode(s): mean return {summary['return']:.3f}, "
+                f"mean cost {np.round(summary['cost'], 3).tolist()}, success rate "
+                f"{summary['success_rate']:.2f}")
+
+
+def main(args: list[str] | None = None) -> int:
+    return main_for(PolicyNode, args, help_text=(
+        f"{__doc__}\nParameters:\n{describe(PolicyConfig)}\n  deterministic (bool, default "
+        f"true in eval mode, false in train mode, read-only): answer with the mode\n"
+        f"Training parameters (TrainConfig):\n{describe(FixedTrainParams)}"))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,273 @@
+"""Recorded transitions -> one CHPO rollout of ``rollout_steps x num_envs`` (no rclpy).
+
+The learner adds every ``Transition`` it receives (parsed, with its env index from the
+transition's ``frame_id``, which the recorder copies from the sim's observation) to
+:class:`RolloutAssembler`. A transition is **usable** for the current update when it comes
+from the current policy version, its action was the policy's (``source == SOURCE_POLICY``,
+no ``fallback_applied``) and its log-probabilities are finite. Transitions of older versions
+are counted as ``stale`` and not used; fallback steps are counted and not used.
+
+When every env has ``rollout_steps`` usable transitions, :meth:`RolloutAssembler.take`
+returns them as ``(T, N, ...)`` arrays, each env's transitions ordered by ``(episode_id,
+step_id)``, so that row ``t`` holds step ``t`` of every env exactly as headless
+``CHPO.collect_rollout`` would have recorded it:
+
+* ``final_obs[t]`` is the transition's ``next_obs`` (the observation the step led to,
+  before any auto-reset), ``last_obs`` the ``next_obs`` of each env's last row. Where that
+  row ended its episode headless has the next episode's first observation there instead;
+  its value is never used (terminated: multiplied by 0; truncated: bootstrapped from
+  ``final_obs``), so the rollout's advantages are the same.
+* A gap between two usable transitions of one episode (a fallback step, a cut episode)
+  marks the earlier one ``truncated`` for the buffer: its return is bootstrapped from its
+  own ``next_obs`` instead of being chained to a step that did not follow it.
+
+**Episode tallies** (``EpisodeTally``, what the cost estimate and ``progress.csv`` use) are
+the undiscounted totals of each env's episodes, accumulated over *every* transition of the
+env (any version or source: the env really took those steps) across rollouts; an episode
+is reported by the rollout in which its last step is processed, ordered by (row, env) as
+headless reports them. An episode seen from the middle (the learner started late, a
+transition was lost) or cut without an end flag is not reported (counted as ``partial``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from chpo_core.algos.chpo import EpisodeTally
+from chpo_ros.conversions import SOURCE_POLICY, TransitionData
+
+
+class Rollout(NamedTuple):
+    """What ``CHPO.record_step`` / ``finish_rollout`` take, over ``T`` rows and ``N`` envs."""
+
+    obs: np.ndarray
+    """``(T, N, D)`` float32."""
+    k: np.ndarray
+    """``(T, N)`` int64."""
+    p: np.ndarray
+    """``(T, N, P)`` float32."""
+    log_prob_discrete: np.ndarray
+    """``(T, N)`` float64."""
+    log_prob_continuous: np.ndarray
+    reward: np.ndarray
+    """``(T, N)`` float64."""
+    cost: np.ndarray
+    """``(T, N, C)`` float64."""
+    terminated: np.ndarray
+    """``(T, N)`` bool."""
+    truncated: np.ndarray
+    """``(T, N)`` bool, including the gaps (module docstring)."""
+    final_obs: np.ndarray
+    """``(T, N, D)`` float32."""
+    last_obs: np.ndarray
+    """``(N, D)`` float32."""
+    episodes: EpisodeTally
+    version: int
+    keys: np.ndarray
+    """``(T, N, 2)`` ``(episode_id, step_id)`` of every row."""
+
+
+@dataclass
+class AssemblyStats:
+    """Counters of an assembler (the learner logs them and reports ``stale``)."""
+
+    received: int = 0
+    used: int = 0
+    stale: int = 0
+    """Policy transitions of an older version (received late, or left over at an update)."""
+    fallback: int = 0
+    """Steps where the sim applied its fallback (or another non-policy source)."""
+    future: int = 0
+    """Policy transitions of a version newer than the learner's (another learner?)."""
+    invalid: int = 0
+    """Non-finite log-probabilities."""
+    late: int = 0
+    """Duplicates, or transitions at or before a step already consumed by a rollout."""
+    gaps: int = 0
+    partial_episodes: int = 0
+    episodes: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+class _Run:
+    """The running totals of one env's current episode."""
+
+    def __init__(self, num_costs: int):
+        self.num_costs = num_costs
+        self.reset(None, complete=False)
+
+    def reset(self, next_key: tuple[int, int] | None, complete: bool) -> None:
+        self.next_key = next_key
+        self.complete = complete
+        self.steps = 0
+        self.ret = 0.0
+        self.cost = np.zeros(self.num_costs)
+        self.length = 0
+
+
+class RolloutAssembler:
+    """Collects transitions of ``num_envs`` envs into rollouts (module docstring)."""
+
+    def __init__(self, num_envs: int, rollout_steps: int, num_costs: int, version: int = 0):
+        if num_envs < 1 or rollout_steps < 1:
+            raise ValueError(f"need num_envs >= 1 and rollout_steps >= 1, got {num_envs}, "
+                             f"{rollout_steps}")
+        self.num_envs = num_envs
+        self.rollout_steps = rollout_steps
+        self.num_costs = num_costs
+        self.version = int(version)
+        self.stats = AssemblyStats()
+        self.epoch_stale = 0
+        """Stale transitions since the last :meth:`take` (the PolicyUpdate reports it)."""
+        self._streams: list[list[TransitionData]] = [[] for _ in range(num_envs)]
+        self._usable = [0] * num_envs
+        self._keys: list[set[tuple[int, int]]] = [set() for _ in range(num_envs)]
+        self._consumed: list[tuple[int, int] | None] = [None] * num_envs
+        self._runs = [_Run(num_costs) for _ in range(num_envs)]
+
+    # -- classification ---------------------------------------------------------------------
+    def _usable_now(self, t: TransitionData) -> bool:
+        return (t.policy_version == self.version and t.source == SOURCE_POLICY
+                and not t.fallback_applied and math.isfinite(t.log_prob_discrete)
+                and math.isfinite(t.log_prob_continuous))
+
+    def add(self, env: int, t: TransitionData) -> str:
+        """Add one transition of env ``env``; returns how it was classified: ``used``
+        (usable now), ``stale``, ``fallback``, ``future``, ``invalid`` or ``late``."""
+        self.stats.received += 1
+        key = (int(t.episode_id), int(t.step_id))
+        consumed = self._consumed[env]
+        if consumed is not None and key <= consumed:
+            self.stats.late += 1
+            return "late"
+        if key in self._keys[env]:
+            self.stats.late += 1
+            return "late"
+        self._keys[env].add(key)
+        self._streams[env].append(t)
+        if t.source != SOURCE_POLICY or t.fallback_applied:
+            self.stats.fallback += 1
+            return "fallback"
+        if t.policy_version < self.version:
+            self.stats.stale += 1
+            self.epoch_stale += 1
+            return "stale"
+        if t.policy_version > self.version:
+            self.stats.future += 1
+            return "future"
+        if not (math.isfinite(t.log_prob_discrete) and math.isfinite(t.log_prob_continuous)):
+            self.stats.invalid += 1
+            return "invalid"
+        self._usable[env] += 1
+        return "used"
+
+    def counts(self) -> list[int]:
+        """Usable transitions per env so far."""
+        return list(self._usable)
+
+    def ready(self) -> bool:
+        return all(n >= self.rollout_steps for n in self._usable)
+
+    # -- the rollout ------------------------------------------------------------------------
+    def take(self) -> Rollout:
+        """The next rollout (requires :meth:`ready`); consumes its transitions."""
+        if not self.ready():
+            raise RuntimeError(f"not ready: usable transitions per env {self._usable}, need "
+                               f"{self.rollout_steps}")
+        n, steps = self.num_envs, self.rollout_steps
+        rows: list[list[TransitionData]] = []
+        ended: list[tuple[int, int, float, np.ndarray, int, bool]] = []
+        for env in range(n):
+            stream = sorted(self._streams[env], key=lambda t: (t.episode_id, t.step_id))
+            taken: list[TransitionData] = []
+            i = 0
+            while len(taken) < steps:
+                t = stream[i]
+                i += 1
+                usable = self._usable_now(t)
+                done = self._tally(env, t)
+                if done is not None:
+                    ended.append((len(taken), env, *done))
+                if usable:
+                    taken.append(t)
+            self._streams[env] = stream[i:]
+            self._keys[env] = {(int(s.episode_id), int(s.step_id)) for s in stream[i:]}
+            self._consumed[env] = (int(taken[-1].episode_id), int(taken[-1].step_id))
+            self._usable[env] = sum(self._usable_now(t) for t in self._streams[env])
+            rows.append(taken)
+        self.stats.used += n * steps
+        tally = EpisodeTally()
+        for _, _, ret, cost, length, success in sorted(ended, key=lambda e: (e[0], e[1])):
+            tally.add(np.array([ret]), cost[None, :], np.array([length]), np.array([success]))
+        self.stats.episodes += len(ended)
+
+        def col(name: str, dtype: type) -> np.ndarray:
+            return np.array([[getattr(rows[e][t], name) for e in range(n)] for t in range(steps)],
+                            dtype=dtype)
+
+        def vec(name: str, dtype: type) -> np.ndarray:
+            return np.stack([np.stack([np.asarray(getattr(rows[e][t], name), dtype=dtype)
+                                       for e in range(n)]) for t in range(steps)])
+
+        truncated = col("truncated", bool)
+        terminated = col("terminated", bool)
+        for e in range(n):
+            for t in range(steps - 1):
+                a, b = rows[e][t], rows[e][t + 1]
+                if not (a.terminated or a.truncated) and (
+                        (b.episode_id, b.step_id) != (a.episode_id, a.step_id + 1)):
+                    truncated[t, e] = True
+                    self.stats.gaps += 1
+        final_obs = vec("next_obs", np.float32)
+        keys = np.array([[(rows[e][t].episode_id, rows[e][t].step_id) for e in range(n)]
+                         for t in range(steps)], dtype=np.int64)
+        self.epoch_stale = 0
+        return Rollout(
+            obs=vec("obs", np.float32), k=col("discrete", np.int64), p=vec("params", np.float32),
+            log_prob_discrete=col("log_prob_discrete", np.float64),
+            log_prob_continuous=col("log_prob_continuous", np.float64),
+            reward=col("reward", np.float64), cost=vec("costs", np.float64),
+            terminated=terminated, truncated=truncated, final_obs=final_obs,
+            last_obs=final_obs[-1].copy(), episodes=tally, version=self.version, keys=keys)
+
+    def _tally(self, env: int, t: TransitionData
+               ) -> tuple[float, np.ndarray, int, bool] | None:
+        """Accumulate ``t`` into its env's episode; the totals if it ended the episode."""
+        run = self._runs[env]
+        key = (int(t.episode_id), int(t.step_id))
+        if key != run.next_key:
+            same_episode = run.next_key is not None and key[0] == run.next_key[0]
+            if key[1] != 0 and same_episode and run.steps:
+                run.complete = False  # a gap inside the episode: its totals are incomplete
+            else:  # another episode: from its start, or seen from its middle
+                if run.steps:
+                    self.stats.partial_episodes += 1  # the previous one never ended
+                run.reset(key, complete=key[1] == 0)
+        run.steps += 1
+        run.ret += t.reward
+        run.cost = run.cost + np.asarray(t.costs, dtype=np.float64)
+        run.length += 1
+        run.next_key = (key[0], key[1] + 1)
+        if not (t.terminated or t.truncated):
+            return None
+        result = (run.ret, run.cost.copy(), run.length, bool(t.success))
+        complete = run.complete
+        run.reset((key[0] + 1, 0), complete=True)
+        if not complete:
+            self.stats.partial_episodes += 1
+            return None
+        return result
+
+    def advance(self, version: int) -> None:
+        """The learner published ``version``: leftover usable transitions become stale."""
+        left = sum(self._usable)
+        self.stats.stale += left
+        self.epoch_stale += left
+        self.version = int(version)
+        self._usable = [sum(self._usable_now(t) for t in s) for s in self._streams]

@@ -1,0 +1,170 @@
+"""THE equivalence: lockstep training through sim(s) -> policy -> recorder -> learner gives
+exactly (bit for bit) the weights and progress rows of headless ``CHPO`` with the same seeds.
+
+In process (one private context, the node classes themselves) for 1 and 2 envs, and as
+processes / composed through ``chpo-launch`` with :func:`chpo_ros.graph.training_graph`;
+plus an evaluation graph from a checkpoint.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import subprocess
+import sys
+
+import pytest
+import torch
+import yaml
+
+pytest.importorskip("rclpy")
+pytest.importorskip("chpo_msgs.msg")
+
+import rclpy
+from chpo_msgs.msg import PolicyUpdate
+from conftest import REPO, spin_until
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
+
+from chpo_core.algos.chpo import CHPO, TRAIN_SEED_STRIDE
+from chpo_core.checkpoint import load_checkpoint, save_checkpoint, sha256_of
+from chpo_core.config import TrainConfig
+from chpo_ros import conversions as cv
+from chpo_ros import interfaces as itf
+from chpo_ros.graph import evaluation_graph, training_graph
+from chpo_ros.learner_node import LearnerNode
+from chpo_ros.policy_node import PolicyNode
+from chpo_ros.recorder import RecorderNode
+from chpo_ros.runtime import make_executor
+from sim_nodes.sim_node import SimNode
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
+TASK, SEED = "hardmove", 3  # 25-step episodes: several end in every epoch, some span two
+
+
+def tiny(num_envs: int, rollout_steps: int = 32, epochs: int = 3) -> dict:
+    return {"task": TASK, "seed": SEED, "rollout_steps": rollout_steps, "update_epochs": 1,
+            "minibatch_size": 32, "torch_threads": 1,
+            "total_steps": epochs * rollout_steps * num_envs}
+
+
+def headless(train: dict, num_envs: int) -> tuple[CHPO, list[dict]]:
+    algo = CHPO(TrainConfig(num_envs=num_envs, **train))
+    epochs = train["total_steps"] // (train["rollout_steps"] * num_envs)
+    return algo, [algo.train_epoch() for _ in range(epochs)]
+
+
+def assert_same_rows(csv_path, rows: list[dict]) -> None:
+    with open(csv_path, newline="") as f:
+        got = list(csv.DictReader(f))
+    assert len(got) == len(rows)
+    for g, r in zip(got, rows, strict=True):
+        assert list(g) == [*r, "time/elapsed", "time/steps_per_second"]  # same keys
+        for key, value in r.items():
+            if key.startswith("time/"):
+                continue
+            if isinstance(value, float) and math.isnan(value):
+                assert g[key] == "nan", key
+            else:
+                assert g[key] == str(value), (key, g[key], value)
+
+
+def assert_same_weights(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for name in a:
+        assert torch.equal(a[name], b[name]), name
+
+
+@pytest.mark.parametrize("num_envs", [1, 2])
+def test_lockstep_training_through_the_nodes_equals_headless(context, tmp_path,
+                                                             num_envs) -> None:
+    train = tiny(num_envs)
+    namespaces = [f"/env_{i}" for i in range(num_envs)]
+
+    def p(**values):
+        return [Parameter(k, value=v) for k, v in values.items()]
+
+    executor = make_executor("single", context)
+    learner = LearnerNode(context=context, parameter_overrides=p(
+        env_namespaces=namespaces, out_dir=str(tmp_path / "run"), tensorboard=False,
+        stats_period=0.0, **train))
+    recorder = RecorderNode(context=context, parameter_overrides=p(
+        env_namespaces=namespaces, record_bag=False, stats_period=0.0))
+    policy = PolicyNode(context=context, parameter_overrides=p(
+        env_namespaces=namespaces, wait_for_action_subscribers=2, stats_period=0.0, **train))
+    sims = [SimNode(context=context, namespace=ns, parameter_overrides=p(
+        task=TASK, seed=TRAIN_SEED_STRIDE * SEED + i, training_mode=True,
+        wait_for_subscribers=2, stats_period=0.0)) for i, ns in enumerate(namespaces)]
+    listener = rclpy.create_node("test_updates", context=context)
+    updates: list = []
+    listener.create_subscription(PolicyUpdate, "/policy_update",
+                                 lambda m: updates.append(cv.parse_policy_update(m)),
+                                 QoSProfile(depth=10, durability=itf.LATCHED.durability))
+    nodes = [learner, recorder, policy, *sims, listener]
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        assert spin_until(executor, lambda: learner.finished, 60.0), learner.assembler.stats
+        assert spin_until(executor, lambda: policy.core.version == 3 and len(updates) == 4,
+                          10.0)
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        for node in nodes:
+            node.destroy_node()
+    algo, rows = headless(train, num_envs)
+    assert_same_weights(learner.algo.model.state_dict(), algo.model.state_dict())
+    assert_same_weights(policy.core.model.state_dict(), algo.model.state_dict())
+    assert learner.algo.global_step == algo.global_step
+    assert_same_rows(tmp_path / "run" / "progress.csv", rows)
+    assert sum(int(r["charts/episodes"]) for r in rows) >= 6  # tallies were exercised
+    # no fallback, no waste: the pause cost nothing
+    for s in sims:
+        assert s.core.stats.fallbacks == 0 and s.core.stats.actions_stale == 0
+    stats = learner.assembler.stats
+    assert stats.used == stats.received == 3 * train["rollout_steps"] * num_envs  # all ...
+    assert stats.stale == stats.fallback == stats.gaps == stats.late == 0  # ... none wasted
+    assert policy.core.stats.unused_answers == 0 and policy.core.stats.superseded == 0
+    assert [u.version for u in updates] == [0, 1, 2, 3]
+    assert [u.cost_update for u in updates[1:]] == [r["switch/branch"] == "cost" for r in rows]
+    last = updates[-1]
+    assert last.sha256 == sha256_of(last.checkpoint_path)
+    assert last.num_transitions_used == train["rollout_steps"] * num_envs
+    assert last.global_step == algo.global_step
+    assert last.episodic_cost_estimate[0] == rows[-1]["switch/cost_estimate"] or math.isnan(
+        rows[-1]["switch/cost_estimate"])
+    assert_same_weights(load_checkpoint(last.checkpoint_path)["model"], algo.model.state_dict())
+
+
+def run_launch(graph: dict, tmp_path, env, *extra: str) -> subprocess.CompletedProcess[str]:
+    path = tmp_path / "graph.yaml"
+    path.write_text(yaml.safe_dump(graph))
+    return subprocess.run([sys.executable, "-m", "chpo_ros.launch", str(path), *extra],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=100)
+
+
+@pytest.mark.parametrize("composed", [False, True], ids=["processes", "composed"])
+def test_training_graph_through_chpo_launch_equals_headless(tmp_path, ros_env,
+                                                            composed) -> None:
+    train = tiny(1, rollout_steps=32, epochs=2)
+    run = tmp_path / "run"
+    graph = training_graph(TASK, seed=SEED, out_dir=str(run), train=train)
+    proc = run_launch(graph, tmp_path, ros_env(), *(["--composed"] if composed else []))
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    assert "chpo-launch: ready" in out and "SIGKILL" not in out
+    assert composed or "learner finished; stopping" in out
+    algo, rows = headless(train, 1)
+    assert_same_weights(load_checkpoint(run / "checkpoint.pt")["model"], algo.model.state_dict())
+    assert_same_rows(run / "progress.csv", rows)
+    assert (run / "bag").is_dir()
+
+
+def test_evaluation_graph_runs_a_checkpoint_deterministically(tmp_path, ros_env) -> None:
+    algo = CHPO(TrainConfig(task=TASK, seed=SEED, num_envs=1, torch_threads=1))
+    ckpt = save_checkpoint(algo.state_dict(), tmp_path / "checkpoint.pt")
+    graph = evaluation_graph(str(ckpt), episodes=2, seed=11)
+    assert graph["nodes"][1]["params"]["task"] == TASK
+    proc = run_launch(graph, tmp_path, ros_env())
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    assert "eval mode, deterministic" in out and "2 episode(s): mean return" in out
