@@ -19,7 +19,7 @@ from chpo_core.evaluation import evaluate
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_chpo_learns_hardmove_within_the_cost_limit():
-    algo = CHPO(TrainConfig(task="hardmove", cost_limits=(1.0,), seed=0, total_steps=160_000))
+    algo = CHPO(TrainConfig(task="hardmove", cost_limits=(1.0,), seed=0))  # 300k steps
     while algo.global_step < algo.config.total_steps:
         algo.train_epoch()
     summary, _ = evaluate(algo.model, algo.task, episodes=100, seed=3, cost_limits=(1.0,))
