@@ -12,7 +12,7 @@ import hashlib
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import torch
 
@@ -41,9 +41,15 @@ def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
     return path
 
 
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Load a checkpoint safely (``weights_only=True``: tensors and plain values only)."""
-    return torch.load(Path(path), map_location="cpu", weights_only=True)
+def load_checkpoint(source: str | Path | BinaryIO) -> dict[str, Any]:
+    """Load a checkpoint safely (``weights_only=True``: tensors and plain values only).
+
+    ``source`` is a path or a binary file object (the ROS policy node passes the very bytes
+    whose sha256 it checked).
+    """
+    if hasattr(source, "read"):
+        return torch.load(source, map_location="cpu", weights_only=True)
+    return torch.load(Path(source), map_location="cpu", weights_only=True)
 
 
 def load_policy(path_or_state: str | Path | dict[str, Any]) -> HybridActorCritic:

@@ -11,7 +11,7 @@ policy's on-policy pause. Per epoch:
 1. :class:`~chpo_ros.rollout_assembly.RolloutAssembler` collects ``rollout_steps``
    transitions per env of the *current* policy version (older ones are counted as stale and
    logged, fallback steps are not used) and orders them by ``(episode_id, step_id)``;
-2. exactly headless ``CHPO.train_epoch``'s steps: ``cost_estimator.start_epoch()``, then
+2. exactly headless ``CHPO.train_epoch``'s steps: ``start_rollout()``, then
    for each row ``t`` ``CHPO.record_step(t, obs_t, PolicyOutput(k, p, behaviour log-probs,
    *model.values(obs_t)), ...)`` (the critics' values of the ``N`` envs in one batch, as
    ``model.act`` computes them headless), ``finish_rollout(last_obs, tally)`` and
@@ -99,7 +99,7 @@ def run_epoch(algo: CHPO, rollout: Rollout, rollout_seconds: float = float("nan"
               ) -> tuple[dict[str, Any], dict[str, Any]]:
     """One headless epoch (``CHPO.train_epoch``) on an assembled rollout; returns the
     ``progress.csv`` row and the episode statistics."""
-    algo.cost_estimator.start_epoch()
+    algo.start_rollout()
     for t in range(len(rollout.obs)):
         obs = rollout.obs[t]
         v_r, v_c = algo.model.values(obs)

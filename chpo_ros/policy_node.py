@@ -122,7 +122,7 @@ def verified_state(path: str, sha256: str) -> dict[str, Any]:
     if digest != sha256:
         raise ValueError(f"sha256 of {path!r} is {digest}, the message says {sha256}")
     try:
-        state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+        state = load_checkpoint(io.BytesIO(data))
     except Exception as err:  # UnpicklingError for anything but weights, ...
         raise ValueError(f"cannot load {path!r} with weights_only=True: {err}") from None
     if not isinstance(state, dict) or "model" not in state or "architecture" not in state:

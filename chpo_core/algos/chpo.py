@@ -113,6 +113,10 @@ class CHPO:
         self.recent_costs: deque[list[float]] = deque(maxlen=100)
 
     # -- 1. rollout ------------------------------------------------------------------------------
+    def start_rollout(self) -> None:
+        """Begin an epoch's rollout (the cost estimate counts this epoch's episodes anew)."""
+        self.cost_estimator.start_epoch()
+
     def collect_rollout(self) -> tuple[RolloutBatch, dict[str, Any]]:
         """Run the current policy for one epoch; returns the batch and episode statistics."""
         episodes = EpisodeTally()
@@ -249,7 +253,7 @@ class CHPO:
     def train_epoch(self) -> dict[str, Any]:
         """Collect, check the constraint, update; return the epoch's ``progress.csv`` row."""
         started = time.perf_counter()
-        self.cost_estimator.start_epoch()
+        self.start_rollout()
         batch, stats = self.collect_rollout()
         collected = time.perf_counter()
         return self.learn(batch, stats, collected - started)
