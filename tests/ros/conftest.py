@@ -54,6 +54,13 @@ def context() -> Iterator[Any]:
         rclpy.try_shutdown(context=ctx)
 
 
+def params(**values: Any) -> list[Any]:
+    """``rclpy.parameter.Parameter``s from keyword arguments (node parameter overrides)."""
+    from rclpy.parameter import Parameter
+
+    return [Parameter(k, value=v) for k, v in values.items()]
+
+
 def spin_until(executor: Any, done: Callable[[], bool], timeout: float) -> bool:
     """Bounded spinning: ``spin_once`` until ``done()`` or ``timeout`` seconds."""
     deadline = time.monotonic() + timeout

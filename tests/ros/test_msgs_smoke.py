@@ -13,8 +13,7 @@ import os
 import signal
 import subprocess
 import sys
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -24,11 +23,11 @@ rclpy = pytest.importorskip("rclpy")
 chpo_msg = pytest.importorskip("chpo_msgs.msg")
 chpo_srv = pytest.importorskip("chpo_msgs.srv")
 
+from conftest import spin_until  # noqa: E402  (tests/ros/conftest.py)
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
-from rclpy.signals import SignalHandlerOptions  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]
 
@@ -41,26 +40,6 @@ def _load_child_module():
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
-
-
-@pytest.fixture
-def context() -> Iterator[Context]:
-    """A private rclpy context (domain from the test's ROS_DOMAIN_ID), no signal handlers."""
-    ctx = Context()
-    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
-    try:
-        yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
-
-
-def _spin_until(executor: SingleThreadedExecutor, done: Callable[[], bool], timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while not done():
-        if time.monotonic() > deadline:
-            return False
-        executor.spin_once(timeout_sec=0.05)
-    return True
 
 
 def _stop(proc: subprocess.Popen[str]) -> tuple[str, str]:
@@ -179,9 +158,9 @@ def test_reset_service_in_process(context: Context) -> None:
 
     server.create_service(chpo_srv.ResetTask, "reset_task", handle)
     client = client_node.create_client(chpo_srv.ResetTask, "reset_task")
-    assert _spin_until(executor, client.service_is_ready, 10.0), "service never became ready"
+    assert spin_until(executor, client.service_is_ready, 10.0), "service never became ready"
     future = client.call_async(chpo_srv.ResetTask.Request(has_seed=True, seed=42))
-    assert _spin_until(executor, future.done, 10.0), "no response"
+    assert spin_until(executor, future.done, 10.0), "no response"
     result = future.result()
     assert result.accepted and result.reason == ""
     assert result.observation.episode_id == 11
@@ -214,9 +193,9 @@ def test_observation_crosses_processes(
         text=True,
     )
     try:
-        ok = _spin_until(executor, lambda: len(received) >= count or proc.poll() is not None, 45.0)
+        ok = spin_until(executor, lambda: len(received) >= count or proc.poll() is not None, 45.0)
         # Drain anything already delivered if the child exited early.
-        _spin_until(executor, lambda: len(received) >= count, 0.5 if ok else 0.0)
+        spin_until(executor, lambda: len(received) >= count, 0.5 if ok else 0.0)
     finally:
         out, err = _stop(proc)
         executor.shutdown(timeout_sec=1.0)

@@ -15,8 +15,7 @@ pytest.importorskip("chpo_msgs.msg")
 
 import rclpy
 from chpo_msgs.msg import HybridAction, Observation, PolicyUpdate
-from conftest import REPO, spin_until
-from rclpy.parameter import Parameter
+from conftest import REPO, params, spin_until
 
 from chpo_core.algos.chpo import CHPO
 from chpo_core.checkpoint import load_policy, save_checkpoint, sha256_of
@@ -29,10 +28,6 @@ from sim_nodes.sim_node import SimNode
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]
 NS = "/env_0"
-
-
-def params(**values) -> list[Parameter]:
-    return [Parameter(k, value=v) for k, v in values.items()]
 
 
 class Payload:

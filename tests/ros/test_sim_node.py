@@ -13,7 +13,7 @@ pytest.importorskip("chpo_msgs.msg")
 import rclpy
 from chpo_msgs.msg import Observation
 from chpo_msgs.srv import ResetTask
-from conftest import headless_episodes, spin_until
+from conftest import headless_episodes, params, spin_until
 from rclpy.parameter import Parameter
 
 from chpo_core.tasks import make_task
@@ -25,10 +25,6 @@ from sim_nodes.sim_node import SimNode
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 NS = "/env_0"
-
-
-def params(**values) -> list[Parameter]:
-    return [Parameter(k, value=v) for k, v in values.items()]
 
 
 class Graph:
