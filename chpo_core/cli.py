@@ -59,7 +59,7 @@ def _config_from_args(args: argparse.Namespace) -> TrainConfig:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="chpo", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    train = sub.add_parser("train", help="train CHPO (or HPO) on a task")
+    train = sub.add_parser("train", help="train CHPO or a baseline (--algo) on a task")
     train.add_argument("--out", help="run folder (created)")
     train.add_argument("--resume", metavar="DIR", help="continue the run in DIR")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -100,14 +100,15 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from chpo_core.checkpoint import load_checkpoint, load_policy
+    from chpo_core.algos import load_actor
+    from chpo_core.checkpoint import load_checkpoint
     from chpo_core.config import TrainConfig
     from chpo_core.evaluation import evaluate
     from chpo_core.tasks import make_task
 
     state = load_checkpoint(Path(args.run) / "checkpoint.pt")
     config = TrainConfig.from_dict(state["config"])
-    model = load_policy(state)
+    model = load_actor(state)
     task = make_task(config.task, **config.task_kwargs())
     summary, batch = evaluate(model, task, args.episodes, seed=args.seed,
                               stochastic=args.stochastic, cost_limits=config.cost_limits,

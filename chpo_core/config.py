@@ -18,7 +18,11 @@ from typing import Any
 
 from chpo_core.tasks import TASK_NAMES
 
-ALGOS = ("chpo", "hpo")
+ALGOS = ("chpo", "hpo", "hppo-lag")
+"""The ``--algo`` choices; each maps to a class in :data:`chpo_core.algos.ALGORITHMS`."""
+
+LAGRANGIAN_ALGOS = ("hppo-lag",)
+"""Algorithms with a Lagrange multiplier (:mod:`chpo_core.lagrange`)."""
 
 TASK_DEFAULTS: dict[str, dict[str, Any]] = {
     # Table 2: minibatch 320 for Moving/Sliding, 64 for HardMove/Parking.
@@ -27,6 +31,10 @@ TASK_DEFAULTS: dict[str, dict[str, Any]] = {
     "hardmove": {"minibatch_size": 64, "total_steps": 300_000},
     "parking": {"minibatch_size": 64, "total_steps": 300_000},
 }
+
+ALGO_TASK_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {}
+"""Per-(algo, task) defaults that override :data:`TASK_DEFAULTS` (e.g. the off-policy
+baselines' budgets); only fields left ``None`` in the config are filled."""
 
 
 @dataclass(frozen=True)
@@ -46,7 +54,8 @@ class TrainConfig:
     speed_limit: float | None = None
     """Moving/Sliding: add a second cost signal, 1 per step faster than this (None: off)."""
     algo: str = "chpo"
-    """Algorithm: 'chpo' or 'hpo' (CHPO without the constraint module)."""
+    """Algorithm: 'chpo', 'hpo' (CHPO without the constraint module) or a Lagrangian
+    baseline ('hppo-lag')."""
     cost_limits: tuple[float, ...] = (1.0,)
     """Limit on the mean undiscounted episodic cost, one per cost signal (the paper: 1, 1.5, 2)."""
     seed: int = 0
@@ -90,6 +99,21 @@ class TrainConfig:
     """Fewest episodes of the current epoch for the cost estimate; else a window is used."""
     cost_window: int = 20
     """Size of the fallback window of most recent completed episodes."""
+    lagrange_method: str = "adam"
+    """Lagrangian baselines: the multiplier update, 'adam' (projected gradient ascent on
+    lambda (Lbar_c - cbar), OmniSafe) or 'pid' (PID Lagrangian, Stooke et al. 2020)."""
+    lagrange_init: float = 0.001
+    """Lagrangian baselines: initial multiplier (OmniSafe: 0.001)."""
+    lagrange_lr: float = 0.035
+    """Lagrangian baselines: Adam learning rate of the multiplier (OmniSafe: 0.035)."""
+    lagrange_max: float | None = None
+    """Lagrangian baselines: upper bound of the multiplier (None: unbounded)."""
+    pid_kp: float = 0.1
+    """PID Lagrangian: proportional gain (on the averaged violation)."""
+    pid_ki: float = 0.01
+    """PID Lagrangian: integral gain."""
+    pid_kd: float = 0.01
+    """PID Lagrangian: derivative gain (on the rise of the averaged cost)."""
     torch_threads: int = 2
     """Threads for torch (results are reproducible for a fixed value)."""
     checkpoint_every: int = 20
@@ -129,6 +153,17 @@ class TrainConfig:
             value = getattr(self, name)
             if not (value >= 0 and math.isfinite(value)):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        if self.lagrange_method not in ("adam", "pid"):
+            raise ValueError(f"lagrange_method must be 'adam' or 'pid', got "
+                             f"{self.lagrange_method!r}")
+        for name in ("lagrange_init", "pid_kp", "pid_ki", "pid_kd"):
+            value = getattr(self, name)
+            if not (value >= 0 and math.isfinite(value)):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        if not (self.lagrange_lr > 0 and math.isfinite(self.lagrange_lr)):
+            raise ValueError(f"lagrange_lr must be finite and > 0, got {self.lagrange_lr}")
+        if self.lagrange_max is not None and not self.lagrange_max > 0:
+            raise ValueError(f"lagrange_max must be > 0, got {self.lagrange_max}")
         if not math.isfinite(self.switch_margin):
             raise ValueError(f"switch_margin must be finite, got {self.switch_margin}")
         if self.eval_episodes < 1:
@@ -151,7 +186,8 @@ class TrainConfig:
 
     def resolved(self) -> TrainConfig:
         """This config with ``None`` fields replaced by the task's defaults."""
-        defaults = TASK_DEFAULTS[self.task]
+        defaults = {**TASK_DEFAULTS[self.task],
+                    **ALGO_TASK_DEFAULTS.get((self.algo, self.task), {})}
         changes = {k: v for k, v in defaults.items() if getattr(self, k) is None}
         if "minibatch_size" in changes:
             # A rollout smaller than the paper's minibatch is one minibatch.

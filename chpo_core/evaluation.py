@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from chpo_core.policy import HybridActorCritic
+from chpo_core.algos.base import Actor
 from chpo_core.rollout import BatchPolicy, EpisodeBatch, run_episodes
 from chpo_core.tasks import HybridTask, HybridVectorEnv
 
@@ -24,20 +24,20 @@ def eval_seed(seed: int) -> int:
     return EVAL_SEED_BASE + 1000 * seed
 
 
-def policy_adapter(model: HybridActorCritic, stochastic: bool = False,
+def policy_adapter(model: Actor, stochastic: bool = False,
                    seed: int = 0) -> BatchPolicy:
-    """A :data:`~chpo_core.rollout.BatchPolicy` acting with ``model``."""
+    """A :data:`~chpo_core.rollout.BatchPolicy` acting with ``model`` (any algorithm's actor)."""
     generator = torch.Generator().manual_seed(seed)
 
     def act(obs: np.ndarray, env: HybridVectorEnv[Any], index: np.ndarray
             ) -> tuple[np.ndarray, np.ndarray]:
         out = model.act(obs, deterministic=not stochastic, generator=generator)
-        return out.k, out.p.astype(np.float64)
+        return np.asarray(out.k), np.asarray(out.p, dtype=np.float64)
 
     return act
 
 
-def evaluate(model: HybridActorCritic, task: HybridTask[Any], episodes: int = 40,
+def evaluate(model: Actor, task: HybridTask[Any], episodes: int = 40,
              seed: int = 0, stochastic: bool = False, cost_limits: Any = None,
              record: bool = False) -> tuple[dict[str, Any], EpisodeBatch]:
     """Run ``episodes`` held-out episodes; returns the summary dict and the episodes."""

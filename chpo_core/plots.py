@@ -49,13 +49,17 @@ def plot_curves(progress: str | Path, out: str | Path, cost_limits: Sequence[flo
                             label=f"limit {cost_limits[i]:g}")
     axes[1].set_title("episodic cost")
     axes[1].legend(fontsize=7)
-    axes[2].plot(steps, [float(r["switch/ca_ratio"]) for r in rows], color="tab:red")
-    cost_epochs = [float(r["global_step"]) for r in rows if r["switch/branch"] == "cost"]
-    axes[2].plot(cost_epochs, [0.0] * len(cost_epochs), "|", color="tab:red", alpha=0.5,
-                 label="cost update")
-    axes[2].set_ylim(-0.05, 1.05)
-    axes[2].set_title("C/A ratio (cost updates / updates)")
-    axes[2].legend(fontsize=7)
+    if rows and "lagrange/multiplier" in rows[0]:  # the Lagrangian baselines
+        axes[2].plot(steps, [float(r["lagrange/multiplier"]) for r in rows], color="tab:red")
+        axes[2].set_title("Lagrange multiplier")
+    else:
+        axes[2].plot(steps, [float(r["switch/ca_ratio"]) for r in rows], color="tab:red")
+        cost_epochs = [float(r["global_step"]) for r in rows if r["switch/branch"] == "cost"]
+        axes[2].plot(cost_epochs, [0.0] * len(cost_epochs), "|", color="tab:red", alpha=0.5,
+                     label="cost update")
+        axes[2].set_ylim(-0.05, 1.05)
+        axes[2].set_title("C/A ratio (cost updates / updates)")
+        axes[2].legend(fontsize=7)
     for ax in axes:
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)

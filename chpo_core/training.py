@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from chpo_core.algos import CHPO
+from chpo_core.algos import make_algorithm
 from chpo_core.checkpoint import load_checkpoint, save_checkpoint
 from chpo_core.config import TrainConfig
 from chpo_core.evaluation import evaluate
@@ -60,8 +60,9 @@ class ProgressLog:
             for key, value in row.items():
                 if isinstance(value, (int, float)) and key not in ("epoch", "global_step"):
                     self.writer.add_scalar(key, value, row["global_step"])
-            self.writer.add_scalar("switch/cost_update",
-                                   float(row["switch/branch"] == "cost"), row["global_step"])
+            if row.get("switch/branch") in ("reward", "cost"):
+                self.writer.add_scalar("switch/cost_update",
+                                       float(row["switch/branch"] == "cost"), row["global_step"])
             self.writer.flush()
 
     def close(self) -> None:
@@ -82,7 +83,7 @@ def train(config: TrainConfig | None, out: str | Path, resume: bool = False,
     elif config is None:
         raise ValueError("config is required unless resume=True")
     assert config is not None
-    algo = CHPO(config)
+    algo = make_algorithm(config)
     cfg = algo.config
     keep = None
     if resume:
@@ -110,9 +111,7 @@ def train(config: TrainConfig | None, out: str | Path, resume: bool = False,
             log.append(row)
             if bar is not None:
                 bar.update(cfg.steps_per_epoch)
-                bar.set_postfix(reward=f"{row['charts/episodic_return']:.2f}",
-                                cost=f"{row['charts/episodic_cost']:.2f}",
-                                branch=row["switch/branch"], ca=f"{row['switch/ca_ratio']:.2f}")
+                bar.set_postfix(_bar_fields(row))
             if algo.epoch % cfg.checkpoint_every == 0 or algo.epoch == total_epochs:
                 save_checkpoint(algo.state_dict(), out / "checkpoint.pt")
     finally:
@@ -121,7 +120,7 @@ def train(config: TrainConfig | None, out: str | Path, resume: bool = False,
         log.close()
     result: dict[str, Any] = {"row": row, "epochs": algo.epoch, "global_step": algo.global_step}
     if evaluate_at_end and algo.epoch == math.ceil(cfg.total_steps / cfg.steps_per_epoch):
-        summary, _ = evaluate(algo.model, algo.task, cfg.eval_episodes, seed=cfg.seed,
+        summary, _ = evaluate(algo.actor, algo.task, cfg.eval_episodes, seed=cfg.seed,
                               cost_limits=cfg.cost_limits)
         summary.update(train_seconds=row.get("time/elapsed"), env_steps=algo.global_step,
                        ca_ratio=row.get("switch/ca_ratio"), algo=cfg.algo, task=cfg.task)
@@ -132,6 +131,16 @@ def train(config: TrainConfig | None, out: str | Path, resume: bool = False,
         plot_curves(out / "progress.csv", out / "curves.png", cfg.cost_limits,
                     title=f"{cfg.algo.upper()} on {cfg.task}, seed {cfg.seed}")
     return result
+
+
+def _bar_fields(row: dict[str, Any]) -> dict[str, str]:
+    fields = {"reward": f"{row['charts/episodic_return']:.2f}",
+              "cost": f"{row['charts/episodic_cost']:.2f}", "branch": str(row["switch/branch"])}
+    if "lagrange/multiplier" in row:
+        fields["lambda"] = f"{row['lagrange/multiplier']:.3f}"
+    else:
+        fields["ca"] = f"{row['switch/ca_ratio']:.2f}"
+    return fields
 
 
 def _progress_bar(enabled: bool, total: int, initial: int):  # type: ignore[no-untyped-def]

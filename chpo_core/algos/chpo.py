@@ -185,7 +185,18 @@ class CHPO:
             return Branch(False, -1)
         return choose_branch(mean_cost, self.cost_limits, self.config.switch_margin)
 
+    def branch_name(self, branch: Branch) -> str:
+        """The ``switch/branch`` column."""
+        return "cost" if branch.cost_update else "reward"
+
     # -- 4. update ---------------------------------------------------------------------------------
+    def policy_advantage(self, batch: RolloutBatch, branch: Branch) -> torch.Tensor:
+        """The advantage both clipped surrogates maximise (before minibatch normalisation)."""
+        if branch.cost_update:  # Eq. 13: minimise the cost surrogate = maximise with -A_c
+            return torch.as_tensor(-batch.advantages_costs[:, branch.cost_index],
+                                   dtype=torch.float32)
+        return torch.as_tensor(batch.advantages_reward, dtype=torch.float32)  # Eq. 12
+
     def update(self, batch: RolloutBatch, branch: Branch) -> dict[str, float]:
         """``update_epochs`` passes of minibatch steps on ``batch`` for the chosen ``branch``."""
         cfg = self.config
@@ -195,11 +206,7 @@ class CHPO:
         old_log_d = torch.as_tensor(batch.log_prob_discrete, dtype=torch.float32)
         old_log_c = torch.as_tensor(batch.log_prob_continuous, dtype=torch.float32)
         adv_reward = torch.as_tensor(batch.advantages_reward, dtype=torch.float32)
-        if branch.cost_update:  # Eq. 13: minimise the cost surrogate = maximise with -A_c
-            adv = torch.as_tensor(-batch.advantages_costs[:, branch.cost_index],
-                                  dtype=torch.float32)
-        else:  # Eq. 12
-            adv = adv_reward
+        adv = self.policy_advantage(batch, branch)
         reward_weight = cfg.cost_step_reward_weight if branch.cost_update else 0.0
         ret_r = torch.as_tensor(batch.returns_reward, dtype=torch.float32)
         ret_c = torch.as_tensor(batch.returns_costs, dtype=torch.float32)
@@ -277,24 +284,44 @@ class CHPO:
             "charts/episodic_return": stats["episodic_return"],
             "charts/episodic_length": stats["episodic_length"],
             "charts/success_rate": stats["success_rate"],
-            "switch/branch": "cost" if branch.cost_update else "reward",
+            "switch/branch": self.branch_name(branch),
             "switch/cost_index": branch.cost_index,
             "switch/estimate_episodes": estimate.episodes,
             "switch/estimate_source": estimate.source,
-            "switch/ca_ratio": self.cost_updates / self.epoch,
+            "switch/ca_ratio": self.ca_ratio(),
         }
         for i, name in enumerate(self.task.spec.cost_names):
             suffix = "" if i == 0 else f"_{name}"
             row[f"charts/episodic_cost{suffix}"] = float(stats["episodic_cost"][i])
             row[f"switch/cost_estimate{suffix}"] = float(estimate.mean_cost[i])
             row[f"switch/cost_limit{suffix}"] = float(self.cost_limits[i])
+        row.update(self.extra_columns())
         row.update(losses)
         row["losses/log_std_mean"] = float(self.model.log_std.detach().mean())
         row["time/rollout_s"] = rollout_seconds
         row["time/update_s"] = updated - collected
         return row
 
+    def ca_ratio(self) -> float:
+        """The C/A ratio so far (Remark 4.5): cost updates / all updates."""
+        return self.cost_updates / self.epoch
+
+    def extra_columns(self) -> dict[str, Any]:
+        """Algorithm-specific ``progress.csv`` columns (none for CHPO)."""
+        return {}
+
     # -- acting ------------------------------------------------------------------------------------
+    @property
+    def actor(self) -> HybridActorCritic:
+        """What evaluation runs: the actor-critic (its ``act`` ignores the critics)."""
+        return self.model
+
+    @classmethod
+    def actor_from_state(cls, state: dict[str, Any]) -> HybridActorCritic:
+        from chpo_core.checkpoint import load_policy
+
+        return load_policy(state)
+
     def act(self, obs: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, np.ndarray]:
         out = self.model.act(obs, deterministic=deterministic, generator=self.sample_generator)
         return out.k, out.p

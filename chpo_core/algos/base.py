@@ -1,0 +1,64 @@
+"""The interface every algorithm shares, so one sweep, one CLI and one evaluation run them all.
+
+An algorithm is built from a :class:`~chpo_core.config.TrainConfig` and trains epoch by
+epoch (an epoch is ``config.steps_per_epoch`` env steps, on-policy or off-policy);
+:func:`chpo_core.training.train` drives it, writes its rows to ``progress.csv`` and its
+:meth:`Algorithm.state_dict` to ``checkpoint.pt``. Its :attr:`Algorithm.actor` is what the
+evaluation runs; :func:`chpo_core.algos.load_actor` rebuilds that actor from a checkpoint.
+
+Logging keys every row has (the sweep and the plots rely on them): ``epoch``,
+``global_step``, ``charts/episodes``, ``charts/episodic_return``, ``charts/episodic_length``,
+``charts/success_rate``, ``charts/episodic_cost`` (one column per cost signal, suffixed
+``_<name>`` after the first), ``switch/cost_estimate`` and ``switch/cost_limit`` (the
+episodic-cost estimate the constraint handling used and the limit), ``switch/branch``
+(``reward``/``cost`` for CHPO, ``reward`` for HPO, ``lagrangian`` for the Lagrangian
+methods), ``switch/ca_ratio`` (CHPO's C/A ratio; ``0`` for HPO, ``nan`` where it does not
+apply), ``lagrange/multiplier`` (Lagrangian methods), ``losses/*`` and ``time/rollout_s``,
+``time/update_s``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from chpo_core.config import TrainConfig
+from chpo_core.tasks import HybridTask
+
+
+class ActionBatch(Protocol):
+    k: np.ndarray
+    """``(N,)`` int64 discrete actions."""
+    p: np.ndarray
+    """``(N, P)`` parameters in the task's normalised ``[-1, 1]`` range (or unclipped)."""
+
+
+class Actor(Protocol):
+    """What evaluation and deployment need: actions for a batch of raw observations."""
+
+    def act(self, obs: np.ndarray, deterministic: bool = False,
+            generator: torch.Generator | None = None) -> ActionBatch: ...
+
+
+class Algorithm(Protocol):
+    config: TrainConfig
+    """The resolved config."""
+    task: HybridTask[Any]
+    global_step: int
+    epoch: int
+
+    @property
+    def actor(self) -> Actor: ...
+
+    def train_epoch(self) -> dict[str, Any]:
+        """Collect ``steps_per_epoch`` env steps and learn; return the ``progress.csv`` row."""
+        ...
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume bit-identically (``torch.load(weights_only=True)``
+        safe); holds ``"config"`` (the config dict) so :func:`load_actor` can dispatch."""
+        ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
