@@ -22,7 +22,7 @@ assert set(ALGORITHMS) == set(ALGOS), "config.ALGOS and ALGORITHMS must list the
 
 def make_algorithm(config: TrainConfig) -> Algorithm:
     """The algorithm ``config.algo`` names, built from ``config``."""
-    return ALGORITHMS[config.algo](config)  # type: ignore[no-any-return]
+    return ALGORITHMS[config.algo](config)
 
 
 def load_actor(state: dict[str, Any]) -> Actor:
@@ -30,7 +30,7 @@ def load_actor(state: dict[str, Any]) -> Actor:
     algo = state["config"]["algo"]
     if algo not in ALGORITHMS:
         raise ValueError(f"checkpoint algo {algo!r} is not one of {sorted(ALGORITHMS)}")
-    return ALGORITHMS[algo].actor_from_state(state)  # type: ignore[no-any-return]
+    return ALGORITHMS[algo].actor_from_state(state)
 
 
 __all__ = ["ALGORITHMS", "CHPO", "Actor", "Algorithm", "HPPOLag", "load_actor",

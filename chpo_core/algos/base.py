@@ -29,10 +29,15 @@ from chpo_core.tasks import HybridTask
 
 
 class ActionBatch(Protocol):
-    k: np.ndarray
-    """``(N,)`` int64 discrete actions."""
-    p: np.ndarray
-    """``(N, P)`` parameters in the task's normalised ``[-1, 1]`` range (or unclipped)."""
+    @property
+    def k(self) -> np.ndarray:
+        """``(N,)`` int64 discrete actions."""
+        ...
+
+    @property
+    def p(self) -> np.ndarray:
+        """``(N, P)`` parameters in the task's normalised ``[-1, 1]`` range (or unclipped)."""
+        ...
 
 
 class Actor(Protocol):
