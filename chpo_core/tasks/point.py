@@ -216,25 +216,29 @@ class PointTask(HybridTask[PointState]):
     def observe(self, state: PointState, dtype: type = np.float64) -> np.ndarray:
         """The reference's 10 values, then ``(zx_i - x, zy_i - y)`` per zone (TASKS.md)."""
         n = state.x.shape[0]
-        obs: np.ndarray = np.empty((n, NUM_BASE_OBS + 2 * self.num_zones), dtype=dtype)
-        obs[:, 0] = state.x
-        obs[:, 1] = state.y
-        obs[:, 2] = state.v
-        obs[:, 3] = state.cos_theta
-        obs[:, 4] = state.sin_theta
-        obs[:, 5:7] = state.target
-        obs[:, 7] = state.dist
-        np.less_equal(state.dist, TARGET_RADIUS, out=obs[:, 8])
-        np.divide(state.step, self.max_step, out=obs[:, 9])
+        # Built as rows of an (obs_dim, N) buffer: each row write is one contiguous
+        # (casting) copy, where the column writes of an (N, obs_dim) array are strided and
+        # two to four times slower; one transposing copy at the end gives (N, obs_dim).
+        obs = np.empty((NUM_BASE_OBS + 2 * self.num_zones, n), dtype=dtype)
+        obs[0] = state.x
+        obs[1] = state.y
+        obs[2] = state.v
+        obs[3] = state.cos_theta
+        obs[4] = state.sin_theta
+        obs[5:7] = state.target.T
+        obs[7] = state.dist
+        np.less_equal(state.dist, TARGET_RADIUS, out=obs[8])
+        np.divide(state.step, self.max_step, out=obs[9])
         if self.num_zones:
-            # Written straight into the output (no temporaries); dropped zones are rare.
-            np.subtract(state.zone_x, state.x[:, None], out=obs[:, NUM_BASE_OBS::2])
-            np.subtract(state.zone_y, state.y[:, None], out=obs[:, NUM_BASE_OBS + 1::2])
-            if not state.zone_valid.all():
-                dropped_env, dropped_zone = np.nonzero(~state.zone_valid)
-                obs[dropped_env, NUM_BASE_OBS + 2 * dropped_zone] = zones.DROPPED_OFFSET
-                obs[dropped_env, NUM_BASE_OBS + 2 * dropped_zone + 1] = zones.DROPPED_OFFSET
-        return obs
+            np.subtract(state.zone_x.T, state.x, out=obs[NUM_BASE_OBS::2])
+            np.subtract(state.zone_y.T, state.y, out=obs[NUM_BASE_OBS + 1::2])
+            # Dropped zones are rare; count_nonzero is the cheapest test for "any".
+            valid = state.zone_valid
+            if np.count_nonzero(valid) != valid.size:
+                dropped_env, dropped_zone = np.nonzero(~valid)
+                obs[NUM_BASE_OBS + 2 * dropped_zone, dropped_env] = zones.DROPPED_OFFSET
+                obs[NUM_BASE_OBS + 2 * dropped_zone + 1, dropped_env] = zones.DROPPED_OFFSET
+        return obs.T.copy()
 
     def positions(self, state: PointState) -> np.ndarray:
         return np.stack([state.x, state.y], axis=1)
