@@ -5,8 +5,9 @@
 as its description (``chpo train --help`` shows the same text), so the two never drift
 apart. Differences, all forced by ROS parameter types:
 
-* ``X | None`` fields take a sentinel: ``-1`` for ``total_steps`` and ``minibatch_size``
-  (the per-task default), a negative ``speed_limit`` for "off";
+* ``X | None`` fields take a negative sentinel (any negative value means ``None``): ``-1``
+  for ``total_steps`` and ``minibatch_size`` (the per-task default), ``-1.0`` for
+  ``speed_limit`` ("off") and for any other optional number (e.g. ``lagrange_max``);
 * ``num_envs`` is not a parameter: a node serves ``len(env_namespaces)`` envs;
 * ``extra`` (free-form notes) is not a parameter.
 
@@ -39,8 +40,28 @@ RUNTIME_FIELDS = frozenset({
 })
 """Fields CHPO reads at every epoch: settable at runtime, applied before the next update."""
 
-NONE_SENTINEL = {"total_steps": -1, "minibatch_size": -1, "speed_limit": -1.0}
-"""Value that stands for ``None`` (any negative value does)."""
+NONE_SENTINEL_DEFAULT = {int: -1, float: -1.0}
+"""Sentinel of an optional ``int`` / ``float`` field (any negative value stands for ``None``)."""
+
+
+def _optional_fields() -> dict[str, Any]:
+    """``{name: sentinel}`` of every ``X | None`` field of ``TrainConfig`` (``X`` a number)."""
+    hints = typing.get_type_hints(TrainConfig)
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(TrainConfig):
+        tp = hints[f.name]
+        if f.name in EXCLUDED or not (isinstance(tp, types.UnionType)
+                                      or typing.get_origin(tp) is typing.Union):
+            continue
+        base = next(a for a in typing.get_args(tp) if a is not type(None))
+        if base not in NONE_SENTINEL_DEFAULT:
+            raise TypeError(f"TrainConfig.{f.name}: optional {base} has no ROS sentinel")
+        out[f.name] = NONE_SENTINEL_DEFAULT[base]
+    return out
+
+
+NONE_SENTINEL = _optional_fields()
+"""Value that stands for ``None`` per optional field (any negative value does)."""
 
 _CHOICES = {"task": TASK_NAMES, "algo": ALGOS, "cost_mode": COST_MODES,
             "zone_layout": LAYOUTS}
