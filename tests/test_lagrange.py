@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import io
 
 import numpy as np
@@ -29,7 +30,7 @@ def _restore_torch_threads():
 def test_multiplier_rises_above_the_limit_and_falls_to_zero_below(make):
     mult = make()
     values = [mult.update(np.array([3.0]), LIMIT)[0] for _ in range(30)]
-    assert all(b > a for a, b in zip(values, values[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(values))
     assert values[-1] > 0.5
     falling = [mult.update(np.array([0.0]), LIMIT)[0] for _ in range(400)]
     assert falling[-1] < values[-1]
