@@ -18,10 +18,10 @@ from typing import Any
 
 from chpo_core.tasks import TASK_NAMES
 
-ALGOS = ("chpo", "hpo", "hppo-lag")
+ALGOS = ("chpo", "hpo", "hppo-lag", "paddpg-lag", "pdqn-rco")
 """The ``--algo`` choices; each maps to a class in :data:`chpo_core.algos.ALGORITHMS`."""
 
-LAGRANGIAN_ALGOS = ("hppo-lag",)
+LAGRANGIAN_ALGOS = ("hppo-lag", "paddpg-lag", "pdqn-rco")
 """Algorithms with a Lagrange multiplier (:mod:`chpo_core.lagrange`)."""
 
 TASK_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -32,7 +32,15 @@ TASK_DEFAULTS: dict[str, dict[str, Any]] = {
     "parking": {"minibatch_size": 64, "total_steps": 300_000},
 }
 
-ALGO_TASK_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {}
+ALGO_TASK_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {
+    # Off-policy budgets (one gradient step per 4 env steps is ~6-8x slower per env step than
+    # CHPO here): chosen to finish in about 20 minutes with one torch thread on this 2-core
+    # machine (benchmarks/baseline_results.sh).
+    **{(algo, task): {"total_steps": steps}
+       for algo in ("paddpg-lag", "pdqn-rco")
+       for task, steps in (("moving", 300_000), ("sliding", 300_000), ("hardmove", 150_000),
+                           ("parking", 150_000))},
+}
 """Per-(algo, task) defaults that override :data:`TASK_DEFAULTS` (e.g. the off-policy
 baselines' budgets); only fields left ``None`` in the config are filled."""
 
@@ -55,7 +63,7 @@ class TrainConfig:
     """Moving/Sliding: add a second cost signal, 1 per step faster than this (None: off)."""
     algo: str = "chpo"
     """Algorithm: 'chpo', 'hpo' (CHPO without the constraint module) or a Lagrangian
-    baseline ('hppo-lag')."""
+    baseline ('hppo-lag'; off-policy: 'paddpg-lag', 'pdqn-rco')."""
     cost_limits: tuple[float, ...] = (1.0,)
     """Limit on the mean undiscounted episodic cost, one per cost signal (the paper: 1, 1.5, 2)."""
     seed: int = 0
@@ -95,6 +103,10 @@ class TrainConfig:
     cost_step_reward_weight: float = 0.0
     """Option (not in the paper; 0 = Eq. 13): a cost update uses the advantage
     norm(-A_c) + w norm(A_r), so it lowers cost without discarding reward."""
+    cost_step_projection: bool = False
+    """Option (not in the paper; off = Eq. 13): a cost update also follows the reward
+    surrogate's gradient with its component that conflicts with the cost gradient removed
+    (PCGrad-style projection), so it lowers cost without discarding reward progress."""
     cost_min_episodes: int = 10
     """Fewest episodes of the current epoch for the cost estimate; else a window is used."""
     cost_window: int = 20
@@ -114,6 +126,42 @@ class TrainConfig:
     """PID Lagrangian: integral gain."""
     pid_kd: float = 0.01
     """PID Lagrangian: derivative gain (on the rise of the averaged cost)."""
+    # -- off-policy baselines (paddpg-lag, pdqn-rco; chpo_core.offpolicy) ------------------------
+    replay_size: int = 100_000
+    """Off-policy: replay buffer capacity in transitions (DI-engine's hybrid DDPG: 50k,
+    its P-DQN: 1M)."""
+    replay_batch_size: int = 128
+    """Off-policy: minibatch size of each gradient step (MP-DQN's P-DQN: 128)."""
+    learning_starts: int = 3200
+    """Off-policy: env steps collected before the first gradient step (MP-DQN: 500-1000)."""
+    updates_per_step: float = 0.25
+    """Off-policy: gradient steps per env step (DI-engine's hybrid DDPG on Moving: 5 per 64
+    steps, its P-DQN 10-500 per 3200)."""
+    actor_lr: float = 1e-4
+    """Off-policy: Adam learning rate of PA-DDPG's actor and P-DQN's parameter network
+    (MP-DQN: 1e-4)."""
+    critic_lr: float = 1e-3
+    """Off-policy: Adam learning rate of PA-DDPG's critics and P-DQN's Q network (MP-DQN:
+    1e-3)."""
+    tau: float = 0.005
+    """Off-policy: Polyak factor of the target networks (DI-engine's DDPG: 0.005)."""
+    epsilon_start: float = 1.0
+    """Off-policy: initial probability of a uniformly random discrete action (MP-DQN,
+    DI-engine: 1)."""
+    epsilon_end: float = 0.05
+    """Off-policy: final epsilon (MP-DQN: 0.01, DI-engine: 0.1)."""
+    epsilon_steps: int = 100_000
+    """Off-policy: env steps over which epsilon and the noise sigma decay linearly
+    (DI-engine's P-DQN: 1e5)."""
+    noise_sigma_start: float = 0.2
+    """Off-policy: initial std of the Gaussian noise on the parameters (normalised units)."""
+    noise_sigma_end: float = 0.05
+    """Off-policy: final noise std (DI-engine's hybrid DDPG and P-DQN: 0.1, constant)."""
+    offpolicy_max_grad_norm: float = 10.0
+    """Off-policy: gradient-norm clip of every network (MP-DQN: 10)."""
+    rco_lagrange_lr: float = 0.01
+    """PDQN-Rco: Adam learning rate of the RCPO multiplier, once per epoch (slower than
+    lagrange_lr = OmniSafe's 0.035: RCPO raises lambda on a slower timescale)."""
     torch_threads: int = 2
     """Threads for torch (results are reproducible for a fixed value)."""
     checkpoint_every: int = 20
@@ -162,8 +210,30 @@ class TrainConfig:
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
         if not (self.lagrange_lr > 0 and math.isfinite(self.lagrange_lr)):
             raise ValueError(f"lagrange_lr must be finite and > 0, got {self.lagrange_lr}")
+        for name in ("replay_size", "replay_batch_size", "epsilon_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.learning_starts < 0:
+            raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts}")
+        for name in ("updates_per_step", "actor_lr", "critic_lr", "offpolicy_max_grad_norm",
+                     "rco_lagrange_lr"):
+            value = getattr(self, name)
+            if not (value > 0 and math.isfinite(value)):
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
+        if not 0 < self.tau <= 1:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
+        for name in ("epsilon_start", "epsilon_end"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        for name in ("noise_sigma_start", "noise_sigma_end"):
+            value = getattr(self, name)
+            if not (value >= 0 and math.isfinite(value)):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
         if self.lagrange_max is not None and not self.lagrange_max > 0:
             raise ValueError(f"lagrange_max must be > 0, got {self.lagrange_max}")
+        if self.cost_step_projection and self.cost_step_reward_weight:
+            raise ValueError("cost_step_projection and cost_step_reward_weight are exclusive, "
+                             f"got cost_step_reward_weight={self.cost_step_reward_weight}")
         if not math.isfinite(self.switch_margin):
             raise ValueError(f"switch_margin must be finite, got {self.switch_margin}")
         if self.eval_episodes < 1:

@@ -39,3 +39,19 @@ def approx_kl(log_ratio: torch.Tensor) -> torch.Tensor:
 @torch.no_grad()
 def clip_fraction(log_ratio: torch.Tensor, clip_ratio: float) -> torch.Tensor:
     return ((log_ratio.exp() - 1.0).abs() > clip_ratio).float().mean()
+
+
+def project_conflict(primary: list[torch.Tensor], secondary: list[torch.Tensor]
+                     ) -> list[torch.Tensor]:
+    """``secondary`` without its component that conflicts with ``primary`` (PCGrad-style).
+
+    Both are gradients over the same parameter list. When ``<g_p, g_s> < 0`` the result is
+    ``g_s - (<g_p, g_s> / |g_p|^2) g_p`` (orthogonal to ``g_p``), else ``g_s`` unchanged; so
+    a step along ``g_p + result`` is first-order as good for the primary loss as ``g_p``.
+    """
+    dot = sum((a * b).sum() for a, b in zip(primary, secondary, strict=True))
+    norm2 = sum(a.pow(2).sum() for a in primary)
+    if not dot < 0 or not norm2 > 0:  # tensors compare as bools
+        return list(secondary)
+    scale = dot / norm2
+    return [b - scale * a for a, b in zip(primary, secondary, strict=True)]

@@ -43,8 +43,15 @@ import torch
 from chpo_core.buffers import RolloutBatch, RolloutBuffer
 from chpo_core.config import TrainConfig
 from chpo_core.constraint import Branch, EpisodicCostEstimator, choose_branch
-from chpo_core.losses import approx_kl, clip_fraction, clipped_surrogate_loss, normalize, value_loss
-from chpo_core.networks import CONTINUOUS_ACTOR
+from chpo_core.losses import (
+    approx_kl,
+    clip_fraction,
+    clipped_surrogate_loss,
+    normalize,
+    project_conflict,
+    value_loss,
+)
+from chpo_core.networks import CONTINUOUS_ACTOR, REWARD_CRITIC
 from chpo_core.policy import HybridActorCritic, PolicyOutput
 from chpo_core.tasks import HybridVectorEnv, make_task
 
@@ -237,7 +244,14 @@ class CHPO:
                         + cfg.value_coef * (loss_reward_critic + loss_cost_critics)
                         - cfg.entropy_coef * entropy)
                 self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                if cfg.cost_step_projection and branch.cost_update:
+                    a_r = (normalize(adv_reward[idx]) if cfg.normalize_advantages
+                           else adv_reward[idx])
+                    reward_loss = (clipped_surrogate_loss(ratio_d, a_r, cfg.clip_ratio)
+                                   + clipped_surrogate_loss(ratio_c, a_r, cfg.clip_ratio))
+                    self._backward_with_projection(loss, reward_loss)
+                else:
+                    loss.backward()
                 self.model.net.clip_member_grads(cfg.max_grad_norm, actor_extra)
                 self.optimizer.step()
                 values = {
@@ -255,6 +269,36 @@ class CHPO:
                     sums[key] = sums.get(key, 0.0) + value
                 count += 1
         return {key: value / count for key, value in sums.items()}
+
+    def _backward_with_projection(self, loss: torch.Tensor, reward_loss: torch.Tensor) -> None:
+        """Gradients of ``loss`` (the cost step, Eq. 13, with the critics' regression) plus
+        the reward surrogate's gradient minus its part that conflicts with the cost step's
+        (the ``cost_step_projection`` option; :func:`chpo_core.losses.project_conflict`).
+
+        Only the actors see the reward surrogate, so its gradient is zero on the critics'
+        ensemble slices and the projection acts on the actors alone.
+        """
+        params = [p for p in self.model.parameters() if p.requires_grad]
+        primary = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
+        secondary = torch.autograd.grad(reward_loss, params, allow_unused=True)
+        zeros = [torch.zeros_like(p) for p in params]
+        g_p = [g if g is not None else z for g, z in zip(primary, zeros, strict=True)]
+        g_s = [g if g is not None else z for g, z in zip(secondary, zeros, strict=True)]
+        # The critics' part of g_p must not enter the projection: mask it out.
+        actor_p = [self._actor_part(p, g) for p, g in zip(params, g_p, strict=True)]
+        g_s = project_conflict(actor_p, g_s)
+        for p, a, b in zip(params, g_p, g_s, strict=True):
+            p.grad = a + b
+
+    def _actor_part(self, param: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
+        """``grad`` with the critics' ensemble members zeroed (the log-std is an actor's)."""
+        if param is self.model.log_std:
+            return grad
+        if any(param is w for w in [*self.model.net.weights, *self.model.net.biases]):
+            masked = grad.clone()
+            masked[REWARD_CRITIC:] = 0.0
+            return masked
+        return torch.zeros_like(grad)
 
     # -- one epoch ---------------------------------------------------------------------------------
     def train_epoch(self) -> dict[str, Any]:
