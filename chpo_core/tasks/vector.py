@@ -54,7 +54,7 @@ def _scatter(state: StateT, index: np.ndarray, fresh: StateT, previous: StateT) 
     fields = []
     for field, new in zip(state, fresh, strict=True):
         if id(field) in carried or id(field) in written:
-            field = field.copy()
+            field = field.copy(order="K")  # keeps a task's layout (zone-major zones)
         written.add(id(field))
         field[index] = new
         fields.append(field)

@@ -3,6 +3,13 @@
 Zones live in state as ``zone_x, zone_y (N, Z)`` plus ``valid (N, Z)``; a dropped zone (no valid
 placement within the bounded number of tries) has ``valid=False``, never costs and is reported
 in the observation as far away.
+
+Memory layout: the ``(N, Z)`` zone arrays of a full batch are kept *zone-major* (Fortran
+order, i.e. the transposes of C-ordered ``(Z, N)`` arrays; :func:`place_zones` returns them
+so). numpy is slow at reductions over a short last axis (a ``min`` over the 4 zones of a few
+hundred envs costs ~13 us, the same over the leading axis of the transposed array ~1 us),
+and the observation copies each zone's column contiguously. The functions here give the
+same values for either layout.
 """
 
 from __future__ import annotations
@@ -77,9 +84,10 @@ def place_zones(
         zone_y[:, 0] = start[:, 1] + along * dy + offset * dx / length
         valid[:, 0] = _keeps_clear(zone_x[:, 0], zone_y[:, 0], start[:, 0], start[:, 1],
                                    target[:, 0], target[:, 1], zone_radius, target_radius)
-    zone_x = np.where(valid, zone_x, DROPPED_OFFSET)
-    zone_y = np.where(valid, zone_y, DROPPED_OFFSET)
-    return zone_x, zone_y, valid
+    # Zone-major (see the module docstring).
+    zone_x = np.asfortranarray(np.where(valid, zone_x, DROPPED_OFFSET))
+    zone_y = np.asfortranarray(np.where(valid, zone_y, DROPPED_OFFSET))
+    return zone_x, zone_y, np.asfortranarray(valid)
 
 
 def _keeps_clear(
@@ -106,9 +114,15 @@ def clearance(
     (negative inside a disk, ``inf`` with no valid zone)."""
     if zone_x.shape[1] == 0:
         return np.full(x.shape[0], np.inf)
-    rx = zone_x - x[:, None]
-    ry = zone_y - y[:, None]
-    gap = np.where(valid, np.sqrt(rx * rx + ry * ry), np.inf).min(axis=1)
+    rx = zone_x.T - x
+    ry = zone_y.T - y
+    return _clearance_from(rx * rx + ry * ry, valid.T, zone_radius)
+
+
+def _clearance_from(dist2: np.ndarray, valid: np.ndarray, zone_radius: float) -> np.ndarray:
+    """:func:`clearance` from the ``(Z, n)`` squared centre distances. sqrt is monotonic and
+    correctly rounded, so the root of the smallest square is the smallest root, bit for bit."""
+    gap = np.sqrt(np.where(valid, dist2, np.inf).min(axis=0))
     return gap - zone_radius - CLEARANCE_SLACK
 
 
@@ -117,9 +131,9 @@ def inside_zones(
     zone_radius: float,
 ) -> np.ndarray:
     """``(N, Z)`` bool: the point ``(x, y)`` lies in the closed disk of a valid zone."""
-    rx = zone_x - x[:, None]
-    ry = zone_y - y[:, None]
-    return valid & (rx * rx + ry * ry <= zone_radius * zone_radius)
+    rx = zone_x.T - x
+    ry = zone_y.T - y
+    return (valid.T & (rx * rx + ry * ry <= zone_radius * zone_radius)).T
 
 
 class ZoneStep(NamedTuple):
@@ -162,29 +176,38 @@ def zone_cost(
     sx = x1 - x0
     sy = y1 - y0
     clearance_after = clearance_before - np.sqrt(sx * sx + sy * sy) - CLEARANCE_SLACK
-    rows = np.flatnonzero(clearance_after <= 0)
+    rows = (clearance_after <= 0).nonzero()[0]
     if rows.size == 0 or zone_x.shape[1] == 0:
         return ZoneStep(cost, in_zone, inside_before, clearance_after)
-    # Narrow phase on the candidate envs: distance from each centre to the segment
-    # (projection clamped to [0, 1]; a zero-length step tests the start point).
-    zx, zy, ok = zone_x[rows], zone_y[rows], valid[rows]
-    rx = zx - x0[rows, None]
-    ry = zy - y0[rows, None]
-    sx, sy = sx[rows, None], sy[rows, None]
+    # Narrow phase on the candidate envs, zone-major: (Z, rows) arrays, gathered with take
+    # (several times cheaper than fancy indexing for a few hundred rows).
+    zx = zone_x.T.take(rows, axis=1)
+    zy = zone_y.T.take(rows, axis=1)
+    ok = valid.T.take(rows, axis=1)
+    x0, y0, x1, y1 = x0.take(rows), y0.take(rows), x1.take(rows), y1.take(rows)
+    sx, sy = sx.take(rows), sy.take(rows)
+    # Distance from each centre to the segment: the projection clamped to [0, 1]. A
+    # zero-length step divides by inf, so t = 0 and the start point is tested.
+    rx = zx - x0
+    ry = zy - y0
     seg_len2 = sx * sx + sy * sy
-    proj = rx * sx + ry * sy
-    seg_len2 = np.broadcast_to(seg_len2, proj.shape)
-    t = np.clip(np.divide(proj, seg_len2, out=np.zeros_like(proj), where=seg_len2 > 0), 0.0, 1.0)
+    t = np.clip((rx * sx + ry * sy) / np.where(seg_len2 > 0, seg_len2, np.inf), 0.0, 1.0)
     gap_x = rx - t * sx
     gap_y = ry - t * sy
     r2 = zone_radius * zone_radius
-    touches = ok & (gap_x * gap_x + gap_y * gap_y <= r2)
     if cost_mode == "entry":
-        touches &= ~inside_before[rows]
-    cost[rows] = touches.any(axis=1)
-    inside_rows = inside_zones(x1[rows], y1[rows], zx, zy, ok, zone_radius)
-    in_zone[rows] = inside_rows.any(axis=1)
-    inside_after = inside_before.copy()
-    inside_after[rows] = inside_rows
-    clearance_after[rows] = clearance(x1[rows], y1[rows], zx, zy, ok, zone_radius)
+        ok_entry = ok & ~inside_before.T.take(rows, axis=1)
+    else:
+        ok_entry = ok
+    touches = ok_entry & (gap_x * gap_x + gap_y * gap_y <= r2)
+    cost[rows] = touches.any(axis=0)
+    # The end point: inside each disk (closed), and a fresh clearance bound.
+    ex = zx - x1
+    ey = zy - y1
+    dist2 = ex * ex + ey * ey
+    inside_rows = ok & (dist2 <= r2)
+    in_zone[rows] = inside_rows.any(axis=0)
+    inside_after = inside_before.copy(order="K")  # keeps the zone-major layout
+    inside_after.T[:, rows] = inside_rows
+    clearance_after[rows] = _clearance_from(dist2, ok, zone_radius)
     return ZoneStep(cost, in_zone, inside_after, clearance_after)
