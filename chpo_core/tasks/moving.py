@@ -84,24 +84,27 @@ class Moving(PointTask):
         Each primitive touches only the envs that chose it, so the trigonometry (the costly
         part) runs for turning envs alone.
         """
+        # nonzero()[0] and take() are the cheap spellings of flatnonzero and fancy indexing
+        # (2-3 us less each at 4096 envs); p's columns are strided views, taken from directly.
+        accelerate = (k == 0).nonzero()[0]
+        turn = (k == 1).nonzero()[0]
+        brake = (k == 2).nonzero()[0]
         v = s.v.copy()
-        accelerate = np.flatnonzero(k == 0)
-        v[accelerate] = v[accelerate] + MAX_ACCELERATION * (p[accelerate, 0] + 1) / 2
-        turn = np.flatnonzero(k == 1)
+        v[accelerate] = v.take(accelerate) + MAX_ACCELERATION * (p[:, 0].take(accelerate) + 1) / 2
+        v_brake = v.take(brake)
+        v[brake] = np.where(v_brake < BRAKE, 0.0, v_brake - BRAKE)
         theta, cos_theta, sin_theta = s.theta.copy(), s.cos_theta.copy(), s.sin_theta.copy()
-        turned = wrap_heading(s.theta[turn] + MAX_TURN * p[turn, 1])
+        turned = wrap_heading(s.theta.take(turn) + MAX_TURN * p[:, 1].take(turn))
         theta[turn] = turned
         cos_theta[turn] = np.cos(turned)
         sin_theta[turn] = np.sin(turned)
-        brake = np.flatnonzero(k == 2)
-        v_brake = v[brake]
-        v[brake] = np.where(v_brake < BRAKE, 0.0, v_brake - BRAKE)
         return s._replace(v=v, theta=theta, cos_theta=cos_theta, sin_theta=sin_theta)
 
     def _move(self, s: PointState, k: np.ndarray, p: np.ndarray) -> PointState:
         n = self._primitive(s, k, p)
+        step = DT * n.v  # (DT * v) * cos, the reference's left-to-right order
         # Moving goes along its heading: phi is theta.
-        return n._replace(x=s.x + DT * n.v * n.cos_theta, y=s.y + DT * n.v * n.sin_theta,
+        return n._replace(x=s.x + step * n.cos_theta, y=s.y + step * n.sin_theta,
                           phi=n.theta, cos_phi=n.cos_theta, sin_phi=n.sin_theta)
 
     def _success(self, d: np.ndarray, v: np.ndarray) -> np.ndarray:

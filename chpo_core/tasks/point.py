@@ -170,7 +170,8 @@ class PointTask(HybridTask[PointState]):
     def reset_state(self, u: np.ndarray) -> PointState:
         """Target ~ U([-0.9, 0.9]^2), agent ~ U([-1, 1]^2), heading ~ U[0, 2 pi), speed 0."""
         n = u.shape[0]
-        target = -TARGET_SPAWN + 2 * TARGET_SPAWN * u[:, 0:2]
+        # Coordinate-major, as the zones (zones.py): target[:, 0] is then contiguous.
+        target = np.asfortranarray(-TARGET_SPAWN + 2 * TARGET_SPAWN * u[:, 0:2])
         xy = -FIELD + 2 * FIELD * u[:, 2:4]
         theta = 2 * math.pi * u[:, 4]
         zone_x, zone_y, valid = zones.place_zones(
@@ -197,10 +198,16 @@ class PointTask(HybridTask[PointState]):
         step = state.step + 1
         d = distance(x, y, state.target)
         success = self._success(d, v)
-        out_of_field = ~success & ((np.abs(x) > FIELD) | (np.abs(y) > FIELD))
-        timeout = ~success & ~out_of_field & (step > self.max_step)
+        # The episode ends on success, on leaving the field or at the step limit; as in the
+        # reference, out_of_field excludes success and timeout excludes both.
+        outside = np.maximum(np.abs(x), np.abs(y)) > FIELD
+        terminated = success | outside
+        out_of_field = outside & ~success
+        late = step > self.max_step
+        timeout = late & ~terminated
+        terminated |= late
         progress = d_prev - d - STEP_PENALTY
-        reward = np.where(success, progress + 1, np.where(out_of_field | timeout, -1.0, progress))
+        reward = np.where(terminated, np.where(success, progress + 1, -1.0), progress)
         z = zones.zone_cost(
             state.x, state.y, x, y, state.zone_x, state.zone_y, state.zone_valid,
             state.zone_inside, state.zone_clearance, self.zone_radius, self.cost_mode,
@@ -211,7 +218,7 @@ class PointTask(HybridTask[PointState]):
                 "timeout": timeout}
         extra = self.extra_costs(new_state)
         cost = np.stack([z.cost, *extra], axis=1) if extra else z.cost[:, None]
-        return StepOutput(new_state, reward, cost, success | out_of_field | timeout, info)
+        return StepOutput(new_state, reward, cost, terminated, info)
 
     def observe(self, state: PointState, dtype: type = np.float64) -> np.ndarray:
         """The reference's 10 values, then ``(zx_i - x, zy_i - y)`` per zone (TASKS.md)."""
