@@ -107,5 +107,10 @@ class Moving(PointTask):
         return n._replace(x=s.x + step * n.cos_theta, y=s.y + step * n.sin_theta,
                           phi=n.theta, cos_phi=n.cos_theta, sin_phi=n.sin_theta)
 
+    def _step_length(self, moved: PointState) -> np.ndarray:
+        # The step goes dt * v along a unit vector (Sliding too): one multiply instead of
+        # the six full-size operations of the length from the positions.
+        return DT * moved.v
+
     def _success(self, d: np.ndarray, v: np.ndarray) -> np.ndarray:
         return (d < TARGET_RADIUS) & (v == 0)

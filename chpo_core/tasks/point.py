@@ -129,6 +129,11 @@ class PointTask(HybridTask[PointState]):
     def _success(self, d: np.ndarray, v: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
+    def _step_length(self, moved: PointState) -> np.ndarray | None:
+        """Length of the step that led to ``moved`` if cheaper than from the positions (the
+        zone broad phase needs it; rounding errors are allowed, see ``zones.zone_cost``)."""
+        return None
+
     def cost_names(self) -> tuple[str, ...]:
         """Names of the cost signals; the zone cost is always first."""
         return ("zone",)
@@ -211,6 +216,7 @@ class PointTask(HybridTask[PointState]):
         z = zones.zone_cost(
             state.x, state.y, x, y, state.zone_x, state.zone_y, state.zone_valid,
             state.zone_inside, state.zone_clearance, self.zone_radius, self.cost_mode,
+            self._step_length(moved),
         )
         new_state = moved._replace(dist=d, zone_inside=z.inside, zone_clearance=z.clearance,
                                    step=step)

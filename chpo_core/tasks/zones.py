@@ -153,6 +153,7 @@ def zone_cost(
     x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray,
     zone_x: np.ndarray, zone_y: np.ndarray, valid: np.ndarray, inside_before: np.ndarray,
     clearance_before: np.ndarray, zone_radius: float, cost_mode: str,
+    step_length: np.ndarray | None = None,
 ) -> ZoneStep:
     """Swept zone cost of moving from ``(x0, y0)`` to ``(x1, y1)`` (each ``(N,)``) in a line.
 
@@ -166,16 +167,20 @@ def zone_cost(
     at its start. The state keeps a lower bound on that clearance, lowered by each step's
     length, so only envs whose bound runs out get the exact test (and a fresh bound). In
     Moving about one env in twenty-five needs it per step; the result is exactly that of
-    testing every env.
+    testing every env. ``step_length`` (``(N,)``, optional) is the segment lengths if the
+    caller knows them more cheaply (Moving: ``dt * v``); a value off by rounding is fine,
+    ``CLEARANCE_SLACK`` absorbs it.
     """
     if cost_mode not in COST_MODES:
         raise ValueError(f"cost_mode must be one of {COST_MODES}, got {cost_mode!r}")
     n = x0.shape[0]
     cost = np.zeros(n)
     in_zone = np.zeros(n, dtype=bool)
-    sx = x1 - x0
-    sy = y1 - y0
-    clearance_after = clearance_before - np.sqrt(sx * sx + sy * sy) - CLEARANCE_SLACK
+    if step_length is None:
+        sx = x1 - x0
+        sy = y1 - y0
+        step_length = np.sqrt(sx * sx + sy * sy)
+    clearance_after = clearance_before - step_length - CLEARANCE_SLACK
     rows = (clearance_after <= 0).nonzero()[0]
     if rows.size == 0 or zone_x.shape[1] == 0:
         return ZoneStep(cost, in_zone, inside_before, clearance_after)
@@ -185,7 +190,8 @@ def zone_cost(
     zy = zone_y.T.take(rows, axis=1)
     ok = valid.T.take(rows, axis=1)
     x0, y0, x1, y1 = x0.take(rows), y0.take(rows), x1.take(rows), y1.take(rows)
-    sx, sy = sx.take(rows), sy.take(rows)
+    sx = x1 - x0
+    sy = y1 - y0
     # Distance from each centre to the segment: the projection clamped to [0, 1]. A
     # zero-length step divides by inf, so t = 0 and the start point is tested.
     rx = zx - x0
