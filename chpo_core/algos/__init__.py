@@ -2,7 +2,9 @@
 
 * ``chpo`` and ``hpo``: :class:`~chpo_core.algos.chpo.CHPO` (HPO is CHPO with the constraint
   module removed);
-* ``hppo-lag``: :class:`~chpo_core.algos.hppo_lag.HPPOLag`.
+* ``hppo-lag``: :class:`~chpo_core.algos.hppo_lag.HPPOLag`;
+* ``paddpg-lag``: :class:`~chpo_core.algos.paddpg_lag.PADDPGLag` (off-policy);
+* ``pdqn-rco``: :class:`~chpo_core.algos.pdqn_rco.PDQNRco` (off-policy).
 """
 
 from __future__ import annotations
@@ -12,9 +14,12 @@ from typing import Any
 from chpo_core.algos.base import Actor, Algorithm
 from chpo_core.algos.chpo import CHPO
 from chpo_core.algos.hppo_lag import HPPOLag
+from chpo_core.algos.paddpg_lag import PADDPGLag
+from chpo_core.algos.pdqn_rco import PDQNRco
 from chpo_core.config import ALGOS, TrainConfig
 
-ALGORITHMS: dict[str, Any] = {"chpo": CHPO, "hpo": CHPO, "hppo-lag": HPPOLag}
+ALGORITHMS: dict[str, Any] = {"chpo": CHPO, "hpo": CHPO, "hppo-lag": HPPOLag,
+                              "paddpg-lag": PADDPGLag, "pdqn-rco": PDQNRco}
 """``--algo`` name -> class (built with a config; ``actor_from_state`` rebuilds its actor)."""
 
 assert set(ALGORITHMS) == set(ALGOS), "config.ALGOS and ALGORITHMS must list the same names"
@@ -33,5 +38,5 @@ def load_actor(state: dict[str, Any]) -> Actor:
     return ALGORITHMS[algo].actor_from_state(state)
 
 
-__all__ = ["ALGORITHMS", "CHPO", "Actor", "Algorithm", "HPPOLag", "load_actor",
-           "make_algorithm"]
+__all__ = ["ALGORITHMS", "CHPO", "Actor", "Algorithm", "HPPOLag", "PADDPGLag", "PDQNRco",
+           "load_actor", "make_algorithm"]

@@ -1,0 +1,235 @@
+"""PADDPG-Lag: PA-DDPG (Hausknecht & Stone 2016) with a Lagrange multiplier on the episodic cost.
+
+The actor ``mu(s)`` outputs ``K`` discrete scores and all ``P`` parameters, each bounded to
+``[-1, 1]`` by inverting gradients (no squashing); the executed discrete action is the
+argmax of the scores, with all ``P`` parameters passed to the task (it uses those
+``param_mask[k]`` marks). A reward critic ``Q_r(s, scores, params)`` and a cost critic
+``Q_c(s, scores, params)`` (one output per cost signal) see the whole ``K + P`` vector.
+
+One gradient step (:meth:`PADDPGLag.update`, on a replay minibatch):
+
+1. Critics: ``y_r = r + gamma (1 - terminated) Q_r'(s', mu'(s'))`` and the same for every
+   cost with ``c``; MSE regression (Hausknecht & Stone use MSE), target networks ``'``.
+2. Actor: the objective ``J = (Q_r - lambda . Q_c) / (1 + sum lambda)`` at ``a = mu(s)``,
+   i.e. the loss ``(-Q_r + lambda . Q_c) / (1 + sum lambda)`` (:func:`actor_loss`; the
+   division keeps the step size comparable across lambda, as HPPO-Lag's advantage mix).
+   ``dJ/da`` goes through :func:`~chpo_core.offpolicy.invert_gradients` (the bounded
+   outputs: every score and parameter) and is then backpropagated through the actor, as in
+   Hausknecht & Stone and MP-DQN's ``PADDPGAgent``.
+3. Polyak averaging of the three target networks with ``tau``.
+
+``lambda >= 0`` is updated once per epoch from the epoch's mean undiscounted episodic cost
+(:mod:`chpo_core.offpolicy`, :mod:`chpo_core.lagrange`: Adam with ``lagrange_lr`` or PID).
+
+Exploration (:meth:`PADDPGLag.explore`): with probability epsilon the step is uniformly
+random (scores and parameters drawn uniformly in ``[-1, 1]``, so the argmax is a uniformly
+random action and the stored scores are the ones that chose it: Hausknecht & Stone's
+epsilon-greedy with uniform parameter exploration); otherwise the actor's clipped output
+plus Gaussian noise of std sigma on the parameters. Epsilon and sigma decay linearly over
+``epsilon_steps`` env steps. The replay buffer stores the executed ``(scores, params)``.
+
+Choices not in the sources: Table 2's hidden sizes for the actor and both critics (the
+critics take ``[s, scores, params]`` as input), observations scaled to ``[-1, 1]`` by the
+task's bounds, the actor's output layer initialised small (gain 0.01: near-zero scores and
+parameters at the start), targets from the target actor's outputs clipped to ``[-1, 1]``.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from chpo_core.offpolicy import (
+    HIDDEN_SIZES,
+    HybridAction,
+    ObsScaler,
+    OffPolicyAlgorithm,
+    invert_gradients,
+    mlp,
+    perturb,
+    polyak_update,
+)
+from chpo_core.replay import ReplayBatch
+
+
+# -- networks ------------------------------------------------------------------------------------
+class PADDPGActor(nn.Module):
+    """``s -> (K scores, P parameters)``, unsquashed (inverting gradients bound them)."""
+
+    def __init__(self, obs_low: np.ndarray, obs_high: np.ndarray, num_discrete: int,
+                 num_params: int, hidden: tuple[int, ...] = HIDDEN_SIZES,
+                 explore_epsilon: float = 0.0, explore_sigma: float = 0.0):
+        super().__init__()
+        self.num_discrete, self.num_params = num_discrete, num_params
+        self.obs_low, self.obs_high = np.asarray(obs_low), np.asarray(obs_high)
+        self.hidden = tuple(hidden)
+        self.explore_epsilon, self.explore_sigma = explore_epsilon, explore_sigma
+        self.scaler = ObsScaler(obs_low, obs_high)
+        self.net = mlp(len(obs_low), hidden, num_discrete + num_params, out_gain=0.01)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """``(B, K + P)``: the scores, then the parameters (unclipped)."""
+        return self.net(self.scaler(obs))
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = True,
+            generator: torch.Generator | None = None) -> HybridAction:
+        """Argmax of the scores, clipped parameters (``deterministic=False``: the training
+        run's final epsilon and sigma, drawn from ``generator``)."""
+        out = self(torch.as_tensor(np.asarray(obs, dtype=np.float32))).clamp(-1.0, 1.0)
+        k, p = out[:, :self.num_discrete].argmax(dim=1), out[:, self.num_discrete:]
+        if not deterministic:
+            k, p = perturb(k, p, self.num_discrete, self.explore_epsilon, self.explore_sigma,
+                           generator)
+        return HybridAction(k.numpy().astype(np.int64), p.numpy().astype(np.float32))
+
+    def architecture(self) -> dict[str, Any]:
+        return {"obs_low": self.obs_low.tolist(), "obs_high": self.obs_high.tolist(),
+                "num_discrete": self.num_discrete, "num_params": self.num_params,
+                "hidden": list(self.hidden), "explore_epsilon": self.explore_epsilon,
+                "explore_sigma": self.explore_sigma}
+
+    @classmethod
+    def from_architecture(cls, arch: dict[str, Any]) -> PADDPGActor:
+        return cls(np.asarray(arch["obs_low"]), np.asarray(arch["obs_high"]),
+                   arch["num_discrete"], arch["num_params"], tuple(arch["hidden"]),
+                   arch["explore_epsilon"], arch["explore_sigma"])
+
+
+class Critic(nn.Module):
+    """``Q(s, scores, params)``: ``[scaled s, scores, params] -> out`` values."""
+
+    def __init__(self, obs_low: np.ndarray, obs_high: np.ndarray, action_dim: int, out: int,
+                 hidden: tuple[int, ...] = HIDDEN_SIZES):
+        super().__init__()
+        self.scaler = ObsScaler(obs_low, obs_high)
+        self.net = mlp(len(obs_low) + action_dim, hidden, out)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([self.scaler(obs), action], dim=-1))
+
+
+# -- losses (pure) ---------------------------------------------------------------------------------
+def td_target(reward: torch.Tensor, next_q: torch.Tensor, terminated: torch.Tensor,
+              gamma: float) -> torch.Tensor:
+    """``r + gamma (1 - terminated) Q'(s', mu'(s'))`` (``reward`` may be ``(B,)`` or ``(B, m)``
+    with ``terminated`` shaped to broadcast)."""
+    return reward + gamma * (1.0 - terminated) * next_q
+
+
+def actor_loss(q_reward: torch.Tensor, q_costs: torch.Tensor, lam: torch.Tensor) -> torch.Tensor:
+    """``mean((-Q_r + lambda . Q_c) / (1 + sum lambda))``: ``q_reward (B,)``, ``q_costs (B, m)``,
+    ``lam (m,)``."""
+    return ((-q_reward + q_costs @ lam) / (1.0 + lam.sum())).mean()
+
+
+# -- the algorithm ---------------------------------------------------------------------------------
+class PADDPGLag(OffPolicyAlgorithm):
+    """PA-DDPG with a Lagrange multiplier; see the module docstring."""
+
+    def build(self) -> None:
+        cfg, spec = self.config, self.task.spec
+        self.num_discrete, self.num_params = spec.num_discrete, spec.num_params
+        self.action_dim = spec.num_discrete + spec.num_params
+        low, high = spec.obs_low, spec.obs_high
+        self.model = PADDPGActor(low, high, spec.num_discrete, spec.num_params,
+                                 explore_epsilon=cfg.epsilon_end,
+                                 explore_sigma=cfg.noise_sigma_end)
+        self.critic_reward = Critic(low, high, self.action_dim, 1)
+        self.critic_costs = Critic(low, high, self.action_dim, spec.num_costs)
+        self.model_target = copy.deepcopy(self.model)
+        self.critic_reward_target = copy.deepcopy(self.critic_reward)
+        self.critic_costs_target = copy.deepcopy(self.critic_costs)
+        self.actor_optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.actor_lr)
+        self.critic_optimizer = torch.optim.Adam(
+            [*self.critic_reward.parameters(), *self.critic_costs.parameters()],
+            lr=cfg.critic_lr)
+
+    # -- acting ------------------------------------------------------------------------------------
+    def explore(self, obs: np.ndarray, epsilon: float, sigma: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rng, n = self.explore_rng, len(obs)
+        with torch.no_grad():
+            out = self.model(torch.as_tensor(obs)).clamp(-1.0, 1.0).numpy()
+        scores, params = out[:, :self.num_discrete], out[:, self.num_discrete:]
+        params = np.clip(params + sigma * rng.standard_normal(params.shape), -1.0, 1.0)
+        random = rng.random(n) < epsilon
+        scores = np.where(random[:, None], rng.uniform(-1.0, 1.0, scores.shape), scores)
+        params = np.where(random[:, None], rng.uniform(-1.0, 1.0, params.shape), params)
+        action = np.concatenate([scores, params], axis=1).astype(np.float32)
+        return action[:, :self.num_discrete].argmax(axis=1), action[:, self.num_discrete:], action
+
+    # -- learning ----------------------------------------------------------------------------------
+    def update(self, batch: ReplayBatch) -> dict[str, float]:
+        cfg = self.config
+        lam = torch.as_tensor(self.multiplier.value, dtype=torch.float32)
+        # 1. Critics.
+        with torch.no_grad():
+            next_action = self.model_target(batch.next_obs).clamp(-1.0, 1.0)
+            next_q_r = self.critic_reward_target(batch.next_obs, next_action).squeeze(-1)
+            next_q_c = self.critic_costs_target(batch.next_obs, next_action)
+            y_r = td_target(batch.reward, next_q_r, batch.terminated, cfg.gamma)
+            y_c = td_target(batch.cost, next_q_c, batch.terminated[:, None], cfg.gamma)
+        q_r = self.critic_reward(batch.obs, batch.action).squeeze(-1)
+        q_c = self.critic_costs(batch.obs, batch.action)
+        loss_reward_critic = F.mse_loss(q_r, y_r)
+        loss_cost_critic = F.mse_loss(q_c, y_c) * q_c.shape[1]
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        (loss_reward_critic + loss_cost_critic).backward()
+        nn.utils.clip_grad_norm_(self.critic_reward.parameters(), cfg.offpolicy_max_grad_norm)
+        nn.utils.clip_grad_norm_(self.critic_costs.parameters(), cfg.offpolicy_max_grad_norm)
+        self.critic_optimizer.step()
+        # 2. Actor, through inverting gradients on its bounded outputs.
+        action = self.model(batch.obs)
+        a = action.detach().requires_grad_(True)
+        loss_actor = actor_loss(self.critic_reward(batch.obs, a).squeeze(-1),
+                                self.critic_costs(batch.obs, a), lam)
+        (ascent,) = torch.autograd.grad(-loss_actor, a)
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        action.backward(-invert_gradients(ascent, a.detach()))
+        nn.utils.clip_grad_norm_(self.model.parameters(), cfg.offpolicy_max_grad_norm)
+        self.actor_optimizer.step()
+        # 3. Targets.
+        polyak_update(self.model_target, self.model, cfg.tau)
+        polyak_update(self.critic_reward_target, self.critic_reward, cfg.tau)
+        polyak_update(self.critic_costs_target, self.critic_costs, cfg.tau)
+        return {"losses/actor": loss_actor.item(),
+                "losses/value_reward": loss_reward_critic.item(),
+                "losses/value_cost": loss_cost_critic.item(),
+                "losses/q_reward_mean": q_r.mean().item(),
+                "losses/q_cost_mean": q_c.mean().item()}
+
+    def loss_keys(self) -> tuple[str, ...]:
+        return ("losses/actor", "losses/value_reward", "losses/value_cost",
+                "losses/q_reward_mean", "losses/q_cost_mean")
+
+    # -- the interface -----------------------------------------------------------------------------
+    @property
+    def actor(self) -> PADDPGActor:
+        return self.model
+
+    @classmethod
+    def actor_from_state(cls, state: dict[str, Any]) -> PADDPGActor:
+        actor = PADDPGActor.from_architecture(state["architecture"])
+        actor.load_state_dict(state["networks"]["actor"])
+        return actor.eval()
+
+    def architecture(self) -> dict[str, Any]:
+        return self.model.architecture()
+
+    def networks(self) -> dict[str, nn.Module]:
+        return {"actor": self.model, "critic_reward": self.critic_reward,
+                "critic_costs": self.critic_costs, "actor_target": self.model_target,
+                "critic_reward_target": self.critic_reward_target,
+                "critic_costs_target": self.critic_costs_target}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"actor": self.actor_optimizer, "critic": self.critic_optimizer}
+
+
+__all__ = ["Critic", "PADDPGActor", "PADDPGLag", "actor_loss", "td_target"]

@@ -1,0 +1,223 @@
+"""PDQN-Rco: P-DQN (Xiong et al. 2018) on the reward-constrained signal of RCPO (Tessler et al.).
+
+A parameter network ``x(s) in [-1, 1]^P`` proposes the parameters and a Q network
+``Q(s, k, x)`` scores each of the ``K`` discrete actions given them; the policy is
+``k = argmax_k Q(s, k, x(s))`` with the parameters ``x(s)``.
+
+The hybrid choices:
+
+* **All parameters go to Q** (the original P-DQN): ``Q(s, ., x)`` is one network on
+  ``[s, x]`` with ``K`` outputs. MP-DQN's multi-pass masking (one pass per ``k`` with only
+  ``x_k`` non-zero) is not used: on these tasks the ``P`` parameters are one shared vector
+  (``param_mask[k]`` marks the ones ``k`` uses), not ``K`` disjoint blocks.
+* **The parameter network maximises the sum over k** of ``Q(s, k, x(s))`` (Xiong et al.'s
+  loss, MP-DQN's default and DI-engine's), with the Q network's weights held fixed in that
+  step; ``x`` is bounded by inverting gradients (:func:`~chpo_core.offpolicy.invert_gradients`,
+  as MP-DQN's P-DQN does on Platform and Goal), not by a squashing function.
+
+One gradient step (:meth:`PDQNRco.update`):
+
+1. Q: the TD target uses RCPO's penalised reward, :func:`rcpo_target`:
+   ``y = r - lambda . c + gamma (1 - terminated) max_k' Q'(s', k', x'(s'))`` (target
+   networks ``'``; ``x'`` clipped to ``[-1, 1]``); MSE on ``Q(s, k, x)`` of the stored ``k``
+   and executed parameters ``x``.
+2. Parameter network: ascend ``mean_s sum_k Q(s, k, x(s))`` through inverting gradients.
+3. Polyak averaging of both target networks with ``tau``.
+
+``lambda >= 0`` (RCPO's multiplier) is updated once per epoch from the epoch's mean
+undiscounted episodic cost against the limit (raised while it is over the limit, lowered,
+never below 0, while under; :mod:`chpo_core.lagrange`), with its own small Adam learning
+rate ``rco_lagrange_lr`` (RCPO's multiplier moves on a slower timescale than the policy;
+``lagrange_method pid`` uses the PID gains instead). Within an epoch lambda is constant, so
+the Q targets of one epoch are for one penalised reward.
+
+Exploration (:meth:`PDQNRco.explore`): with probability epsilon a uniformly random ``k``
+with uniformly random parameters (MP-DQN), otherwise the greedy ``k`` with ``x(s)`` plus
+Gaussian noise (DI-engine's ``noise_sigma``); both annealed linearly over
+``epsilon_steps`` env steps. Observations are scaled to ``[-1, 1]`` by the task's bounds;
+Table 2's hidden sizes for both networks; the parameter network's output layer starts
+small (gain 0.01).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from chpo_core.offpolicy import (
+    HIDDEN_SIZES,
+    HybridAction,
+    ObsScaler,
+    OffPolicyAlgorithm,
+    invert_gradients,
+    mlp,
+    perturb,
+    polyak_update,
+)
+from chpo_core.replay import ReplayBatch
+
+
+# -- networks ------------------------------------------------------------------------------------
+class PDQNActor(nn.Module):
+    """The parameter network ``x(s)`` and the Q network ``Q(s, ., x)`` (both needed to act)."""
+
+    def __init__(self, obs_low: np.ndarray, obs_high: np.ndarray, num_discrete: int,
+                 num_params: int, hidden: tuple[int, ...] = HIDDEN_SIZES,
+                 explore_epsilon: float = 0.0, explore_sigma: float = 0.0):
+        super().__init__()
+        self.num_discrete, self.num_params = num_discrete, num_params
+        self.obs_low, self.obs_high = np.asarray(obs_low), np.asarray(obs_high)
+        self.hidden = tuple(hidden)
+        self.explore_epsilon, self.explore_sigma = explore_epsilon, explore_sigma
+        self.scaler = ObsScaler(obs_low, obs_high)
+        obs_dim = len(obs_low)
+        self.param_net = mlp(obs_dim, hidden, num_params, out_gain=0.01)
+        self.q_net = mlp(obs_dim + num_params, hidden, num_discrete)
+
+    def params(self, obs: torch.Tensor) -> torch.Tensor:
+        """``x(s)`` ``(B, P)``, unclipped (inverting gradients bound it)."""
+        return self.param_net(self.scaler(obs))
+
+    def q_values(self, obs: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """``Q(s, k, x)`` for every ``k``: ``(B, K)``."""
+        return self.q_net(torch.cat([self.scaler(obs), x], dim=-1))
+
+    @torch.no_grad()
+    def greedy(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(argmax_k Q(s, k, x(s)), x(s) clipped)``."""
+        x = self.params(obs).clamp(-1.0, 1.0)
+        return self.q_values(obs, x).argmax(dim=1), x
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = True,
+            generator: torch.Generator | None = None) -> HybridAction:
+        k, x = self.greedy(torch.as_tensor(np.asarray(obs, dtype=np.float32)))
+        if not deterministic:
+            k, x = perturb(k, x, self.num_discrete, self.explore_epsilon, self.explore_sigma,
+                           generator)
+        return HybridAction(k.numpy().astype(np.int64), x.numpy().astype(np.float32))
+
+    def architecture(self) -> dict[str, Any]:
+        return {"obs_low": self.obs_low.tolist(), "obs_high": self.obs_high.tolist(),
+                "num_discrete": self.num_discrete, "num_params": self.num_params,
+                "hidden": list(self.hidden), "explore_epsilon": self.explore_epsilon,
+                "explore_sigma": self.explore_sigma}
+
+    @classmethod
+    def from_architecture(cls, arch: dict[str, Any]) -> PDQNActor:
+        return cls(np.asarray(arch["obs_low"]), np.asarray(arch["obs_high"]),
+                   arch["num_discrete"], arch["num_params"], tuple(arch["hidden"]),
+                   arch["explore_epsilon"], arch["explore_sigma"])
+
+
+# -- losses (pure) ---------------------------------------------------------------------------------
+def rcpo_target(reward: torch.Tensor, cost: torch.Tensor, lam: torch.Tensor,
+                next_q_max: torch.Tensor, terminated: torch.Tensor, gamma: float
+                ) -> torch.Tensor:
+    """``r - lambda . c + gamma (1 - terminated) max_k' Q'(s', k', x'(s'))``:
+    ``reward (B,)``, ``cost (B, m)``, ``lam (m,)``, ``next_q_max (B,)``, ``terminated (B,)``."""
+    return reward - cost @ lam + gamma * (1.0 - terminated) * next_q_max
+
+
+def param_objective(q_all: torch.Tensor) -> torch.Tensor:
+    """What the parameter network ascends: ``mean_s sum_k Q(s, k, x(s))`` of ``q_all (B, K)``."""
+    return q_all.sum(dim=1).mean()
+
+
+# -- the algorithm ---------------------------------------------------------------------------------
+class PDQNRco(OffPolicyAlgorithm):
+    """P-DQN with RCPO's penalised reward; see the module docstring."""
+
+    def build(self) -> None:
+        cfg, spec = self.config, self.task.spec
+        self.num_discrete, self.num_params = spec.num_discrete, spec.num_params
+        self.action_dim = spec.num_params
+        self.model = PDQNActor(spec.obs_low, spec.obs_high, spec.num_discrete, spec.num_params,
+                               explore_epsilon=cfg.epsilon_end,
+                               explore_sigma=cfg.noise_sigma_end)
+        self.model_target = copy.deepcopy(self.model)
+        self.q_optimizer = torch.optim.Adam(self.model.q_net.parameters(), lr=cfg.critic_lr)
+        self.param_optimizer = torch.optim.Adam(self.model.param_net.parameters(),
+                                                lr=cfg.actor_lr)
+
+    def multiplier_config(self) -> Any:
+        # RCPO's multiplier has its own (slow) learning rate.
+        return dataclasses.replace(self.config, lagrange_lr=self.config.rco_lagrange_lr)
+
+    # -- acting ------------------------------------------------------------------------------------
+    def explore(self, obs: np.ndarray, epsilon: float, sigma: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rng, n = self.explore_rng, len(obs)
+        k_t, x_t = self.model.greedy(torch.as_tensor(obs))
+        k, x = k_t.numpy().astype(np.int64), x_t.numpy()
+        x = np.clip(x + sigma * rng.standard_normal(x.shape), -1.0, 1.0)
+        random = rng.random(n) < epsilon
+        k = np.where(random, rng.integers(0, self.num_discrete, n), k)
+        x = np.where(random[:, None], rng.uniform(-1.0, 1.0, x.shape), x).astype(np.float32)
+        return k, x, x
+
+    # -- learning ----------------------------------------------------------------------------------
+    def update(self, batch: ReplayBatch) -> dict[str, float]:
+        cfg, model = self.config, self.model
+        lam = torch.as_tensor(self.multiplier.value, dtype=torch.float32)
+        # 1. Q on the penalised reward.
+        with torch.no_grad():
+            target = self.model_target
+            next_x = target.params(batch.next_obs).clamp(-1.0, 1.0)
+            next_q_max = target.q_values(batch.next_obs, next_x).max(dim=1).values
+            y = rcpo_target(batch.reward, batch.cost, lam, next_q_max, batch.terminated,
+                            cfg.gamma)
+        q = model.q_values(batch.obs, batch.action).gather(1, batch.k[:, None]).squeeze(1)
+        loss_q = F.mse_loss(q, y)
+        self.q_optimizer.zero_grad(set_to_none=True)
+        loss_q.backward()
+        nn.utils.clip_grad_norm_(model.q_net.parameters(), cfg.offpolicy_max_grad_norm)
+        self.q_optimizer.step()
+        # 2. Parameter network: ascend sum_k Q(s, k, x(s)) through inverting gradients.
+        x = model.params(batch.obs)
+        x_leaf = x.detach().requires_grad_(True)
+        objective = param_objective(model.q_values(batch.obs, x_leaf))
+        (ascent,) = torch.autograd.grad(objective, x_leaf)
+        self.param_optimizer.zero_grad(set_to_none=True)
+        x.backward(-invert_gradients(ascent, x_leaf.detach()))
+        nn.utils.clip_grad_norm_(model.param_net.parameters(), cfg.offpolicy_max_grad_norm)
+        self.param_optimizer.step()
+        # 3. Targets.
+        polyak_update(self.model_target, model, cfg.tau)
+        return {"losses/value_reward": loss_q.item(),
+                "losses/param_objective": objective.item(),
+                "losses/q_mean": q.mean().item(),
+                "losses/penalised_reward_mean": (batch.reward - batch.cost @ lam).mean().item()}
+
+    def loss_keys(self) -> tuple[str, ...]:
+        return ("losses/value_reward", "losses/param_objective", "losses/q_mean",
+                "losses/penalised_reward_mean")
+
+    # -- the interface -----------------------------------------------------------------------------
+    @property
+    def actor(self) -> PDQNActor:
+        return self.model
+
+    @classmethod
+    def actor_from_state(cls, state: dict[str, Any]) -> PDQNActor:
+        actor = PDQNActor.from_architecture(state["architecture"])
+        actor.load_state_dict(state["networks"]["actor"])
+        return actor.eval()
+
+    def architecture(self) -> dict[str, Any]:
+        return self.model.architecture()
+
+    def networks(self) -> dict[str, nn.Module]:
+        return {"actor": self.model, "actor_target": self.model_target}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"q": self.q_optimizer, "param": self.param_optimizer}
+
+
+__all__ = ["PDQNActor", "PDQNRco", "param_objective", "rcpo_target"]

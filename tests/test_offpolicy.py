@@ -1,0 +1,300 @@
+"""The off-policy baselines (PADDPG-Lag, PDQN-Rco) and what they share (replay, offpolicy)."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from chpo_core.algos import ALGORITHMS, load_actor, make_algorithm
+from chpo_core.algos.paddpg_lag import PADDPGLag, actor_loss, td_target
+from chpo_core.algos.pdqn_rco import PDQNRco, param_objective, rcpo_target
+from chpo_core.checkpoint import load_checkpoint
+from chpo_core.cli import main
+from chpo_core.config import LAGRANGIAN_ALGOS, TrainConfig
+from chpo_core.offpolicy import invert_gradients, linear_schedule, polyak_update
+from chpo_core.replay import ReplayBuffer
+from chpo_core.training import TIME_COLUMNS, train
+
+OFF_POLICY = ("paddpg-lag", "pdqn-rco")
+
+
+def tiny(algo: str, task: str = "moving", **overrides) -> TrainConfig:
+    kwargs: dict = {"task": task, "algo": algo, "num_envs": 2, "rollout_steps": 16,
+                    "total_steps": 64, "learning_starts": 16, "replay_batch_size": 16,
+                    "replay_size": 50, "epsilon_steps": 48, "torch_threads": 1,
+                    "eval_episodes": 2, "checkpoint_every": 2}
+    kwargs.update(overrides)
+    return TrainConfig(**kwargs)
+
+
+def read_rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+# -- registry and config -------------------------------------------------------------------------
+def test_registered_as_lagrangian_algorithms():
+    assert ALGORITHMS["paddpg-lag"] is PADDPGLag and ALGORITHMS["pdqn-rco"] is PDQNRco
+    assert set(OFF_POLICY) <= set(LAGRANGIAN_ALGOS)
+    for algo in OFF_POLICY:
+        resolved = TrainConfig(task="moving", algo=algo).resolved()
+        assert resolved.total_steps is not None and resolved.total_steps < 2_000_000
+
+
+@pytest.mark.parametrize(("field", "value"), [("tau", 0.0), ("tau", 1.5), ("epsilon_end", 1.2),
+                                            ("updates_per_step", 0.0), ("replay_size", 0),
+                                            ("learning_starts", -1), ("noise_sigma_end", -0.1),
+                                            ("rco_lagrange_lr", 0.0), ("actor_lr", math.inf)])
+def test_bad_offpolicy_values_name_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        TrainConfig(algo="paddpg-lag", **{field: value})
+
+
+# -- tiny runs on every task ---------------------------------------------------------------------
+@pytest.mark.parametrize("task", ["moving", "sliding", "hardmove", "parking"])
+@pytest.mark.parametrize("algo", OFF_POLICY)
+def test_tiny_run_every_task(tmp_path, algo, task):
+    result = train(tiny(algo, task), tmp_path, progress=False, tensorboard=False)
+    rows = read_rows(tmp_path / "progress.csv")
+    assert len(rows) == 2 and rows[-1]["global_step"] == "64"
+    row = rows[-1]
+    assert row["switch/branch"] == "lagrangian" and row["switch/ca_ratio"] == "nan"
+    for key in ("charts/episodic_return", "charts/episodic_cost", "charts/success_rate",
+                "switch/cost_estimate", "switch/cost_limit", "lagrange/multiplier",
+                "losses/value_reward", "time/rollout_s", "time/update_s"):
+        assert key in row, key
+    assert float(row["lagrange/multiplier"]) >= 0.0
+    assert float(row["charts/updates"]) == (64 - 16) * 0.25
+    summary = json.loads((tmp_path / "eval.json").read_text())
+    assert summary["episodes"] == 2 and summary["algo"] == algo
+    assert result["eval"]["reward_mean"] == summary["reward_mean"]
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    assert state["counters"]["epoch"] == 2 and state["replay"]["size"] == 50
+
+
+# -- checkpoints -----------------------------------------------------------------------------------
+@pytest.mark.parametrize("algo", OFF_POLICY)
+def test_saved_actor_acts_identically(tmp_path, algo):
+    train(tiny(algo), tmp_path, progress=False, tensorboard=False, evaluate_at_end=False)
+    state = load_checkpoint(tmp_path / "checkpoint.pt")
+    algo_obj = make_algorithm(TrainConfig.from_dict(state["config"]))
+    algo_obj.load_state_dict(state)
+    loaded = load_actor(state)
+    obs = np.random.default_rng(0).uniform(algo_obj.task.spec.obs_low,
+                                           algo_obj.task.spec.obs_high,
+                                           (64, algo_obj.task.spec.obs_dim)).astype(np.float32)
+    for deterministic in (True, False):
+        a = algo_obj.actor.act(obs, deterministic, torch.Generator().manual_seed(4))
+        b = loaded.act(obs, deterministic, torch.Generator().manual_seed(4))
+        np.testing.assert_array_equal(a.k, b.k)
+        np.testing.assert_array_equal(a.p, b.p)
+        assert np.all(np.abs(a.p) <= 1.0)
+    # chpo eval works on the run folder through load_actor.
+    assert main(["eval", "--run", str(tmp_path), "--episodes", "2", "--json",
+                 str(tmp_path / "held.json")]) == 0
+    assert json.loads((tmp_path / "held.json").read_text())["algo"] == algo
+
+
+@pytest.mark.parametrize("algo", OFF_POLICY)
+def test_resume_equals_uninterrupted_run(tmp_path, algo):
+    config = tiny(algo, "hardmove", total_steps=192, rollout_steps=16, seed=3)  # 6 epochs
+    train(config, tmp_path / "full", progress=False, tensorboard=False)
+    train(config, tmp_path / "cut", progress=False, tensorboard=False, max_epochs=4,
+          evaluate_at_end=False)
+    assert load_checkpoint(tmp_path / "cut" / "checkpoint.pt")["counters"]["epoch"] == 4
+    train(None, tmp_path / "cut", resume=True, progress=False, tensorboard=False)
+    full = read_rows(tmp_path / "full" / "progress.csv")
+    cut = read_rows(tmp_path / "cut" / "progress.csv")
+    assert len(full) == len(cut) == 6
+    for a, b in zip(full, cut, strict=True):
+        assert {k: v for k, v in a.items() if k not in TIME_COLUMNS} == {
+            k: v for k, v in b.items() if k not in TIME_COLUMNS}
+    s_full = load_checkpoint(tmp_path / "full" / "checkpoint.pt")
+    s_cut = load_checkpoint(tmp_path / "cut" / "checkpoint.pt")
+    for net, weights in s_full["networks"].items():
+        for name, value in weights.items():
+            assert torch.equal(value, s_cut["networks"][net][name]), (net, name)
+    for name in ("obs", "action", "reward", "next_obs"):
+        assert torch.equal(s_full["replay"][name], s_cut["replay"][name])
+    assert s_full["multiplier"] == s_cut["multiplier"]
+    assert json.loads((tmp_path / "full" / "eval.json").read_text())["reward_mean"] == \
+        json.loads((tmp_path / "cut" / "eval.json").read_text())["reward_mean"]
+
+
+# -- transitions ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("algo", OFF_POLICY)
+def test_replay_stores_final_obs_and_termination(algo):
+    algo_obj = make_algorithm(tiny(algo, "hardmove", rollout_steps=40, replay_size=80,
+                                   learning_starts=1000))
+    steps = []
+    step_env = algo_obj.env.step
+
+    def recording_step(k, p, truncate=None):
+        out = step_env(k, p, truncate=truncate)
+        steps.append(out)
+        return out
+
+    algo_obj.env.step = recording_step  # type: ignore[method-assign]
+    algo_obj.train_epoch()
+    replay = algo_obj.replay
+    final_obs = np.concatenate([s.info["final_obs"] for s in steps])
+    terminated = np.concatenate([s.terminated for s in steps])
+    assert terminated.any()  # HardMove episodes last at most 25 steps
+    np.testing.assert_array_equal(replay.next_obs, final_obs)
+    np.testing.assert_array_equal(replay.terminated, terminated.astype(np.float32))
+    np.testing.assert_array_equal(replay.reward, np.concatenate([s.reward for s in steps])
+                                  .astype(np.float32))
+    # Where an episode ended, the stored next state is its last one, not the reset obs.
+    ended = np.flatnonzero(terminated)
+    next_rows = np.concatenate([s.obs for s in steps])
+    assert not np.array_equal(replay.next_obs[ended], next_rows[ended])
+
+
+def test_replay_ring_sample_and_round_trip():
+    buf = ReplayBuffer(5, obs_dim=2, action_dim=1, num_costs=1)
+    for t in range(4):  # 8 rows into 5 slots: the oldest 3 are overwritten
+        obs = np.full((2, 2), t, dtype=np.float32)
+        buf.add(obs, np.array([t, t]), np.zeros((2, 1)), np.array([t, t]), np.zeros((2, 1)),
+                obs + 1, np.array([False, True]))
+    assert len(buf) == 5 and buf.pos == 3
+    assert sorted(buf.reward.tolist()) == [1.0, 2.0, 2.0, 3.0, 3.0]
+    other = ReplayBuffer(5, obs_dim=2, action_dim=1, num_costs=1)
+    other.load_state_dict(buf.state_dict())
+    a = buf.sample(7, np.random.default_rng(1))
+    b = other.sample(7, np.random.default_rng(1))
+    for x, y in zip(a, b, strict=True):
+        assert torch.equal(x, y)
+    assert a.k.dtype == torch.int64 and a.obs.shape == (7, 2) and a.cost.shape == (7, 1)
+
+
+# -- the pieces, hand-computed -------------------------------------------------------------------
+def test_inverting_gradients_scale_and_flip_at_the_bounds():
+    p = torch.tensor([0.5, 0.5, 1.0, -1.0, 1.5, -1.5, 0.0])
+    grad = torch.tensor([2.0, -2.0, 1.0, -1.0, 2.0, -2.0, 1.0])
+    out = invert_gradients(grad, p)  # bounds [-1, 1], range 2
+    expected = torch.tensor([
+        2.0 * (1.0 - 0.5) / 2,    # increasing p: scaled by (p_max - p) / range = 0.25
+        -2.0 * (0.5 + 1.0) / 2,   # decreasing p: scaled by (p - p_min) / range = 0.75
+        0.0,                      # at p_max, a push up vanishes
+        0.0,                      # at p_min, a push down vanishes
+        2.0 * (1.0 - 1.5) / 2,    # beyond p_max: the push up flips to -0.5 (back inside)
+        -2.0 * (-1.5 + 1.0) / 2,  # beyond p_min: the push down flips to +0.5
+        0.5,                      # the middle: half the gradient
+    ])
+    torch.testing.assert_close(out, expected)
+    # Other bounds: [0, 4], p = 3, push up 1 -> (4 - 3) / 4.
+    torch.testing.assert_close(invert_gradients(torch.tensor([1.0]), torch.tensor([3.0]), 0.0,
+                                                4.0), torch.tensor([0.25]))
+
+
+def test_rcpo_target_uses_the_penalised_reward():
+    reward = torch.tensor([1.0, 1.0, 0.5])
+    cost = torch.tensor([[2.0], [2.0], [0.0]])
+    lam = torch.tensor([0.5])
+    next_q = torch.tensor([3.0, 3.0, -1.0])
+    terminated = torch.tensor([0.0, 1.0, 0.0])
+    y = rcpo_target(reward, cost, lam, next_q, terminated, gamma=0.9)
+    # 1 - 0.5 * 2 + 0.9 * 3 = 2.7; terminal: 1 - 1 = 0; 0.5 - 0 + 0.9 * (-1) = -0.4.
+    torch.testing.assert_close(y, torch.tensor([2.7, 0.0, -0.4]))
+    two = rcpo_target(torch.tensor([1.0]), torch.tensor([[1.0, 2.0]]), torch.tensor([0.25, 0.5]),
+                      torch.tensor([0.0]), torch.tensor([0.0]), 0.99)
+    torch.testing.assert_close(two, torch.tensor([1.0 - 0.25 - 1.0]))
+    torch.testing.assert_close(param_objective(torch.tensor([[1.0, 2.0], [3.0, -4.0]])),
+                               torch.tensor(1.0))  # (3 + (-1)) / 2
+
+
+def test_paddpg_actor_loss_weighs_the_cost_critic_by_lambda():
+    q_r = torch.tensor([1.0, 3.0])
+    q_c = torch.tensor([[2.0], [0.0]])
+    # lambda 1: ((-1 + 2) / 2 + (-3 + 0) / 2) / 2 = -0.5
+    torch.testing.assert_close(actor_loss(q_r, q_c, torch.tensor([1.0])), torch.tensor(-0.5))
+    # lambda 0: -mean Q_r
+    torch.testing.assert_close(actor_loss(q_r, q_c, torch.tensor([0.0])), torch.tensor(-2.0))
+    # lambda 3: ((-1 + 6) / 4 + (-3) / 4) / 2 = 0.25
+    torch.testing.assert_close(actor_loss(q_r, q_c, torch.tensor([3.0])), torch.tensor(0.25))
+    torch.testing.assert_close(
+        td_target(torch.tensor([1.0, 1.0]), torch.tensor([2.0, 2.0]), torch.tensor([0.0, 1.0]),
+                  0.5), torch.tensor([2.0, 1.0]))
+
+
+def filled(algo: str, lam: float):
+    algo_obj = make_algorithm(tiny(algo, "hardmove", learning_starts=10_000, rollout_steps=32))
+    algo_obj.train_epoch()  # fills the replay buffer, no update yet
+    assert algo_obj.updates == 0
+    algo_obj.multiplier.lam[:] = lam
+    return algo_obj, algo_obj.replay.sample(16, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("lam", [0.0, 2.0])
+def test_paddpg_update_uses_the_current_multiplier(lam):
+    algo, batch = filled("paddpg-lag", lam)
+    for group in algo.critic_optimizer.param_groups:
+        group["lr"] = 0.0  # the critics' step changes nothing: the actor sees these critics
+    a = algo.model(batch.obs).detach()
+    with torch.no_grad():
+        q_r = algo.critic_reward(batch.obs, a).squeeze(-1)
+        q_c = algo.critic_costs(batch.obs, a)[:, 0]
+    logged = algo.update(batch)["losses/actor"]
+    assert logged == pytest.approx(float(((-q_r + lam * q_c) / (1.0 + lam)).mean()), rel=1e-5)
+
+
+def test_pdqn_update_uses_the_current_multiplier():
+    algo, batch = filled("pdqn-rco", 0.75)
+    with torch.no_grad():
+        target = algo.model_target
+        next_x = target.params(batch.next_obs).clamp(-1, 1)
+        next_q = target.q_values(batch.next_obs, next_x).max(dim=1).values
+        y = (batch.reward - 0.75 * batch.cost[:, 0]
+             + algo.config.gamma * (1 - batch.terminated) * next_q)
+        q = algo.model.q_values(batch.obs, batch.action).gather(1, batch.k[:, None]).squeeze(1)
+    losses = algo.update(batch)
+    assert losses["losses/value_reward"] == pytest.approx(float(((q - y) ** 2).mean()), rel=1e-5)
+    assert losses["losses/penalised_reward_mean"] == pytest.approx(
+        float((batch.reward - 0.75 * batch.cost[:, 0]).mean()), rel=1e-5)
+
+
+def test_pdqn_rco_multiplier_has_its_own_learning_rate():
+    algo = make_algorithm(tiny("pdqn-rco", rco_lagrange_lr=0.002, lagrange_lr=0.5))
+    assert algo.multiplier.lr == 0.002
+    assert make_algorithm(tiny("paddpg-lag", lagrange_lr=0.5)).multiplier.lr == 0.5
+
+
+def test_schedules_and_polyak():
+    assert linear_schedule(1.0, 0.1, 100, 0) == 1.0
+    assert linear_schedule(1.0, 0.1, 100, 50) == pytest.approx(0.55)
+    assert linear_schedule(1.0, 0.1, 100, 100) == 0.1
+    assert linear_schedule(1.0, 0.1, 100, 10**6) == 0.1
+    a, b = torch.nn.Linear(2, 1), torch.nn.Linear(2, 1)
+    with torch.no_grad():
+        a.weight.fill_(1.0), a.bias.fill_(1.0), b.weight.fill_(0.0), b.bias.fill_(0.0)
+    polyak_update(b, a, 0.25)
+    assert torch.all(b.weight == 0.25) and torch.all(b.bias == 0.25)
+
+
+@pytest.mark.parametrize("algo", OFF_POLICY)
+def test_exploration_follows_the_schedule(algo):
+    config = tiny(algo, epsilon_start=1.0, epsilon_end=0.0, epsilon_steps=100)
+    algo_obj = make_algorithm(config)
+    obs = algo_obj.obs
+    algo_obj.explore_rng = np.random.default_rng(0)
+    many = np.repeat(obs[:1], 2000, axis=0)
+    k, p, _ = algo_obj.explore(many, epsilon=1.0, sigma=0.0)
+    counts = np.bincount(k, minlength=algo_obj.task.spec.num_discrete) / len(k)
+    assert np.all(np.abs(counts - 1 / len(counts)) < 0.05)  # uniform discrete choice
+    assert p.min() < -0.9 and p.max() > 0.9  # uniform parameters
+    k0, p0, _ = algo_obj.explore(many, epsilon=0.0, sigma=0.0)
+    assert len(set(k0.tolist())) == 1 and np.all(p0 == p0[0])  # greedy, no noise
+    _, p1, _ = algo_obj.explore(many, epsilon=0.0, sigma=0.1)
+    assert 0.07 < float(np.std(p1[:, 0])) < 0.13
+    assert algo_obj.epsilon() == 1.0
+    algo_obj.global_step = 50
+    assert algo_obj.epsilon() == pytest.approx(0.5)
+    assert algo_obj.noise_sigma() == pytest.approx(
+        0.5 * (config.noise_sigma_start + config.noise_sigma_end))
+    assert dataclasses.asdict(config)["epsilon_steps"] == 100
