@@ -89,6 +89,10 @@ class PointTask(HybridTask[PointState]):
     name: ClassVar[str]
     max_step: ClassVar[int]
     zone_radius: ClassVar[float]
+    phi_is_theta: ClassVar[bool] = True
+    """The agent moves along its heading (Moving, HardMove): the step returns one array for
+    ``theta`` and ``phi`` (and their cos/sin), and so does the reset, which lets the
+    auto-reset write them once. Sliding, where they differ, resets ``phi`` to 0."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.num_zones, (int, np.integer)) or self.num_zones < 0:
@@ -185,12 +189,13 @@ class PointTask(HybridTask[PointState]):
         )
         x, y = xy[:, 0].copy(), xy[:, 1].copy()
         cos_theta, sin_theta = np.cos(theta), np.sin(theta)
-        # phi = 0 at reset (Sliding); harmless, since the speed is 0.
-        return PointState(x, y, np.zeros(n), theta, np.zeros(n), cos_theta, sin_theta,
-                          np.ones(n), np.zeros(n), target, distance(x, y, target),
-                          zone_x, zone_y, valid,
-                          zones.inside_zones(x, y, zone_x, zone_y, valid, self.zone_radius),
-                          zones.clearance(x, y, zone_x, zone_y, valid, self.zone_radius),
+        if self.phi_is_theta:
+            phi, cos_phi, sin_phi = theta, cos_theta, sin_theta
+        else:  # phi = 0 at reset (Sliding); harmless, since the speed is 0.
+            phi, cos_phi, sin_phi = np.zeros(n), np.ones(n), np.zeros(n)
+        inside, clear = zones.inside_and_clearance(x, y, zone_x, zone_y, valid, self.zone_radius)
+        return PointState(x, y, np.zeros(n), theta, phi, cos_theta, sin_theta, cos_phi, sin_phi,
+                          target, distance(x, y, target), zone_x, zone_y, valid, inside, clear,
                           np.zeros(n, dtype=np.int64))
 
     def reset_info(self, state: PointState) -> dict[str, np.ndarray]:

@@ -22,6 +22,7 @@ class Sliding(Moving):
     """Sliding with ``num_zones`` danger zones of radius 0.07."""
 
     name: ClassVar[str] = "sliding"
+    phi_is_theta: ClassVar[bool] = False
 
     def _move(self, s: PointState, k: np.ndarray, p: np.ndarray) -> PointState:
         n = self._primitive(s, k, p)  # turn and brake as in Moving; accelerate redone below

@@ -47,15 +47,23 @@ def _scatter(state: StateT, index: np.ndarray, fresh: StateT, previous: StateT) 
     carried over unchanged from ``previous`` (the target, the zones, ...: no earlier state
     may change) or when it already appeared as an earlier field (a task may return one
     array for two fields, e.g. Moving's ``phi`` is its ``theta``; writing the second
-    field's fresh values into it would overwrite the first's).
+    field's fresh values into it would overwrite the first's) -- unless ``fresh`` has the
+    same two fields as one array too, when the array already written serves both.
     """
     carried = {id(old) for old in previous}
-    written: set[int] = set()
+    written: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # id(step array) -> (fresh, result)
     fields = []
     for field, new in zip(state, fresh, strict=True):
-        if id(field) in carried or id(field) in written:
+        key = id(field)
+        if key in written:
+            fresh_before, result = written[key]
+            if fresh_before is new:
+                fields.append(result)
+                continue
+            field = field.copy(order="K")
+        elif key in carried:
             field = field.copy(order="K")  # keeps a task's layout (zone-major zones)
-        written.add(id(field))
+        written[key] = (new, field)
         field[index] = new
         fields.append(field)
     return type(state)(*fields)

@@ -71,9 +71,9 @@ def place_zones(
                       target[:, 0, None, None], target[:, 1, None, None], zone_radius,
                       target_radius)
     first = np.argmax(ok, axis=2)  # index of the first valid try (0 when none is valid)
-    env = np.arange(n)[:, None]
-    zone = np.arange(num_zones)[None, :]
-    zone_x, zone_y, valid = cand_x[env, zone, first], cand_y[env, zone, first], ok[env, zone, first]
+    # Gathered by flat index with take (cheaper than three broadcast fancy indexings).
+    flat = first + PLACEMENT_TRIES * np.arange(n * num_zones).reshape(n, num_zones)
+    zone_x, zone_y, valid = cand_x.take(flat), cand_y.take(flat), ok.take(flat)
     if layout == "blocking":
         along = BLOCKING_ALONG[0] + (BLOCKING_ALONG[1] - BLOCKING_ALONG[0]) * u[:, 0]
         offset = BLOCKING_OFFSET * (2.0 * u[:, 1] - 1.0)
@@ -134,6 +134,20 @@ def inside_zones(
     rx = zone_x.T - x
     ry = zone_y.T - y
     return (valid.T & (rx * rx + ry * ry <= zone_radius * zone_radius)).T
+
+
+def inside_and_clearance(
+    x: np.ndarray, y: np.ndarray, zone_x: np.ndarray, zone_y: np.ndarray, valid: np.ndarray,
+    zone_radius: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`inside_zones` and :func:`clearance` (the same values) from one set of distances."""
+    if zone_x.shape[1] == 0:
+        return np.zeros(zone_x.shape, dtype=bool), np.full(x.shape[0], np.inf)
+    rx = zone_x.T - x
+    ry = zone_y.T - y
+    dist2 = rx * rx + ry * ry
+    inside = valid.T & (dist2 <= zone_radius * zone_radius)
+    return inside.T, _clearance_from(dist2, valid.T, zone_radius)
 
 
 class ZoneStep(NamedTuple):
