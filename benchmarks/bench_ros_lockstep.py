@@ -4,6 +4,9 @@ rclpy ping-pong of the same messages measured in the same run (issue 5, "Must sh
 * **ping-pong**: two processes, one publishes an ``Observation`` of Moving's size (18 floats,
   1 cost), the other answers each with a ``HybridAction`` (2 params) at once; the first
   measures the round trip. Same QoS (``CONTROL``), same executor, no computation: the floor.
+* **ping-pong + listener**: the same with a third process subscribed to both topics (as the
+  recorder is in the graph, so every message has two readers): the floor of the graph's
+  message pattern, sim and policy doing no work at all.
 * **graph, 1 env / 4 envs**: ``chpo-launch`` starts ``chpo-sim`` x N (Moving, lockstep,
   ``training_mode``), ``chpo-policy`` (train mode: batched over the envs, stochastic),
   ``chpo-recorder`` and ``chpo-learner`` listening (its rollout is longer than the run, so
@@ -16,7 +19,7 @@ rclpy ping-pong of the same messages measured in the same run (issue 5, "Must sh
 Goals (issue 5): >= 1500 steps/s for one env, p99 <= 1 ms, cost per step <= 2x ping-pong.
 
     .venv/bin/python benchmarks/bench_ros_lockstep.py [--window 10] [--envs 1 4]
-        [--executor single|events] [--bag] [--out benchmarks/results]
+        [--executor events|single] [--bag] [--out benchmarks/results]
 
 Sets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a random private ROS_DOMAIN_ID and a temp
 ROS_LOG_DIR for everything it starts (unless already set). Writes ``ros_lockstep.{json,md}``.
@@ -73,6 +76,13 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
     obs = np.linspace(-1, 1, OBS_DIM, dtype=np.float32)
     params = np.zeros(NUM_PARAMS, np.float32)
     try:
+        if role == "listen":
+            node.create_subscription(Observation, "/bench/ping", lambda m: None, CONTROL)
+            node.create_subscription(HybridAction, "/bench/pong", lambda m: None, CONTROL)
+            deadline = time.monotonic() + duration + 60.0
+            while time.monotonic() < deadline and rclpy.ok():
+                executor.spin_once(timeout_sec=0.1)
+            return 0
         if role == "pong":
             pub = node.create_publisher(HybridAction, "/bench/pong", CONTROL)
 
@@ -86,12 +96,16 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
                 executor.spin_once(timeout_sec=0.1)
             return 0
         got: list[int] = []
+        readers = int(os.environ.get("BENCH_READERS", "1"))
         pub = node.create_publisher(Observation, "/bench/ping", CONTROL)
         sub = node.create_subscription(HybridAction, "/bench/pong",
                                        lambda m: got.append(m.step_id), CONTROL)
         deadline = time.monotonic() + 30.0
-        while (pub.get_subscription_count() < 1 or sub.get_publisher_count() < 1) and (
+        while (pub.get_subscription_count() < readers or sub.get_publisher_count() < 1) and (
                 time.monotonic() < deadline):
+            executor.spin_once(timeout_sec=0.05)
+        settle = time.monotonic() + 0.5  # let the other side match too
+        while time.monotonic() < settle:
             executor.spin_once(timeout_sec=0.05)
         rtts: list[float] = []
         k = 0
@@ -118,16 +132,21 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
         rclpy.try_shutdown()
 
 
-def ping_pong(executor: str, duration: float, env: dict[str, str]) -> dict[str, Any]:
+def ping_pong(executor: str, duration: float, env: dict[str, str], listener: bool = False
+              ) -> dict[str, Any]:
     cmd = [sys.executable, __file__, "--role"]
-    pong = subprocess.Popen([*cmd, "pong", "--executor", executor, "--window", str(duration)],
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    args = ["--executor", executor, "--window", str(duration)]
+    others = [subprocess.Popen([*cmd, role, *args], env=env, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)
+              for role in (["pong", "listen"] if listener else ["pong"])]
     try:
-        ping = subprocess.run([*cmd, "ping", "--executor", executor, "--window", str(duration)],
-                              env=env, capture_output=True, text=True, timeout=duration + 90)
+        ping = subprocess.run([*cmd, "ping", *args], capture_output=True, text=True,
+                              env={**env, "BENCH_READERS": "2" if listener else "1"},
+                              timeout=duration + 90)
     finally:
-        pong.terminate()  # our own child, by its PID (SIGTERM)
-        pong.wait(timeout=15)
+        for proc in others:
+            proc.terminate()  # our own children, by their PID (SIGTERM)
+            proc.wait(timeout=15)
     if ping.returncode != 0:
         raise RuntimeError(f"ping failed: {ping.stderr[-2000:]}")
     return json.loads(ping.stdout.strip().splitlines()[-1])
@@ -192,13 +211,21 @@ def write_results(results: dict[str, Any], out: Path) -> None:
         f"| bare ping-pong | {pp['per_s']:.0f} round trips/s | {pp['p50_ms']:.3f} ms | "
         f"{pp['p99_ms']:.3f} ms | 1.00 |",
     ]
+    ppl = results.get("ping_pong_listener")
+    if ppl:
+        lines.append(f"| ping-pong + a listener on both topics | {ppl['per_s']:.0f} round trips/s"
+                     f" | {ppl['p50_ms']:.3f} ms | {ppl['p99_ms']:.3f} ms | "
+                     f"{ppl['mean_ms'] / pp['mean_ms']:.2f} |")
     for g in results["graphs"]:
         ratio = (1e3 / g["steps_per_s_per_env"]) / pp["mean_ms"]
         lines.append(f"| sim x{g['envs']} + policy (+ recorder, learner) | "
                      f"{g['steps_per_s']:.0f} | {g['p50_ms']:.3f} ms | {g['p99_ms']:.3f} ms | "
                      f"{ratio:.2f} |")
     lines += ["", "Goals: >= 1500 steps/s for one env, p99 <= 1 ms, cost per step <= 2x "
-              "ping-pong. The round trip of the graph includes the policy's inference."]
+              "ping-pong. The round trip of the graph includes the policy's inference. "
+              "Cost per step = 1 / (steps/s of one env) over the bare ping-pong's mean round "
+              "trip; the listener row is the floor of the graph's message pattern (every "
+              "observation and action has two readers, the recorder being the second)."]
     (out / "ros_lockstep.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
@@ -208,10 +235,11 @@ def main() -> int:
     parser.add_argument("--window", type=float, default=10.0,
                         help="seconds per measurement window (each graph runs ~2.5 windows)")
     parser.add_argument("--envs", type=int, nargs="+", default=[1, 4])
-    parser.add_argument("--executor", default="single", choices=("single", "events"))
+    parser.add_argument("--executor", default="events", choices=("events", "single"),
+                        help="executor of every process (the nodes' default: events)")
     parser.add_argument("--bag", action="store_true", help="the recorder also writes its bag")
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
-    parser.add_argument("--role", choices=("ping", "pong"), help=argparse.SUPPRESS)
+    parser.add_argument("--role", choices=("ping", "pong", "listen"), help=argparse.SUPPRESS)
     opts = parser.parse_args()
     if opts.role:
         return _pingpong_node(opts.role, opts.executor, opts.window)
@@ -222,6 +250,7 @@ def main() -> int:
         "window_s": opts.window, "bag": opts.bag,
         "load_average": [round(x, 2) for x in os.getloadavg()],
         "ping_pong": ping_pong(opts.executor, opts.window, env),
+        "ping_pong_listener": ping_pong(opts.executor, opts.window, env, listener=True),
         "graphs": [graph_run(n, opts.window, opts.executor, opts.bag, env) for n in opts.envs],
     }
     write_results(results, Path(opts.out))

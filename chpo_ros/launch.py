@@ -351,9 +351,10 @@ def load_class(path: str) -> type:
         raise ValueError(f"{target} has no {attr!r}") from None
 
 
-def run_composed(graph: GraphSpec, *, executor_kind: str = "single", duration: float = 0.0
+def run_composed(graph: GraphSpec, *, executor_kind: str = "events", duration: float = 0.0
                  ) -> int:
-    """Run every node of ``graph`` in this process on one single-threaded executor."""
+    """Run every node of ``graph`` in this process on one executor (``events`` or
+    ``single``; both run one callback at a time)."""
     import rclpy
     from rclpy.parameter import Parameter
     from rclpy.signals import SignalHandlerOptions
@@ -501,8 +502,8 @@ def main(args: list[str] | None = None) -> int:
                         help="stop once every instance of NODE has exited (repeatable)")
     parser.add_argument("--composed", action="store_true",
                         help="run all nodes in this process (one executor)")
-    parser.add_argument("--executor", default="single", choices=("single", "events"),
-                        help="executor of the composed process")
+    parser.add_argument("--executor", default="events", choices=("events", "single"),
+                        help="executor of the composed process (default: events)")
     parser.add_argument("--duration", type=float, default=0.0,
                         help="stop after this many seconds once ready (0: no limit)")
     parser.add_argument("--ready-timeout", type=float, help="seconds to wait for readiness")

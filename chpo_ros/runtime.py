@@ -7,9 +7,10 @@ gets :meth:`ChpoNode.on_stop` with a bounded spin function to drain what is alre
 (the recorder writes the last transitions), then waits (bounded) until its subscribers have
 acknowledged everything it published, before the context shuts down.
 
-Executors: ``single`` (``SingleThreadedExecutor``, the default) or ``events`` (rclpy's
-experimental ``EventsExecutor``, about twice as fast per message here). No multi-threaded
-executor: it stalled on these machines.
+Executors: ``events`` (rclpy's experimental ``EventsExecutor``, the default: it dispatches in
+C++ and costs about 40 % less CPU per message here) or ``single`` (``SingleThreadedExecutor``,
+whose every ``spin_once`` rebuilds its wait set in Python). No multi-threaded executor: it
+stalled on these machines.
 """
 
 from __future__ import annotations
@@ -30,6 +31,9 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 EXECUTORS = ("single", "events")
+DEFAULT_EXECUTOR = "events"
+"""Every node's default: rclpy's EventsExecutor (C++ dispatch; about 40 % less CPU per message
+than SingleThreadedExecutor, whose every spin_once rebuilds its wait set in Python)."""
 SPIN_STEP_S = 0.1
 FLUSH_TIMEOUT_S = 2.0
 
@@ -46,7 +50,7 @@ class ChpoNode(Node):
         desc = ParameterDescriptor(
             description=f"Executor used by this node's process, one of {list(EXECUTORS)}.",
             type=ParameterType.PARAMETER_STRING, read_only=True)
-        self.declare_parameter("executor", "single", desc)
+        self.declare_parameter("executor", DEFAULT_EXECUTOR, desc)
 
     @property
     def executor_kind(self) -> str:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple, Protocol
 
@@ -101,6 +102,13 @@ class TaskBackend:
 
     def check_action(self, k: int, p: np.ndarray) -> tuple[int, np.ndarray]:
         spec = self.spec
+        p = np.asarray(p)
+        # Fast path for the common case (a message's int and float32 vector of the right
+        # length, all finite): plain-Python checks; ``step`` validates and clips again
+        # through the headless ``validate_action``, so the applied action is the same.
+        if (type(k) is int and 0 <= k < spec.num_discrete and p.shape == (spec.num_params,)
+                and all(math.isfinite(x) for x in p.tolist())):
+            return k, p
         k_arr, p_arr = validate_action(np.asarray([k]), np.asarray(p)[None, ...], 1,
                                        spec.num_discrete, spec.num_params)
         return int(k_arr[0]), p_arr[0]
