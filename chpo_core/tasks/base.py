@@ -126,8 +126,9 @@ def validate_action(
     elif k_arr.dtype.kind not in "iu":
         raise ValueError(f"action field 'k' must be integers, got dtype {k_arr.dtype}")
     k_int = k_arr.astype(np.int64, copy=False)
-    # Two reductions instead of a full-size mask: the mask is only built to name the env.
-    if num_envs and (k_int.min() < 0 or k_int.max() >= num_discrete):
+    # One reduction instead of a full-size mask (the mask is only built to name the env):
+    # seen as unsigned, a negative k is huge, so the largest value catches both ends.
+    if num_envs and k_int.view(np.uint64).max() >= num_discrete:
         i = int(np.flatnonzero((k_int < 0) | (k_int >= num_discrete))[0])
         raise ValueError(
             f"action field 'k' must be in [0, {num_discrete}), got {k_int[i]} (env {i})"
@@ -137,8 +138,8 @@ def validate_action(
         raise ValueError(
             f"action field 'p' must have shape ({num_envs}, {num_params}), got {p_arr.shape}"
         )
-    # max/min propagate NaN and reach inf: two reductions, no full-size temporary.
-    if p_arr.size and not (np.isfinite(p_arr.max()) and np.isfinite(p_arr.min())):
+    # isfinite + all (a bool pass) is half the cost of the max and min reductions.
+    if p_arr.size and not np.isfinite(p_arr).all():
         i, j = (int(x[0]) for x in np.nonzero(~np.isfinite(p_arr)))
         raise ValueError(
             f"action field 'p' must be finite, got p[{j}] = {p_arr[i, j]} (env {i})"

@@ -154,7 +154,7 @@ class HybridVectorEnv(Generic[StateT]):
         info["episode_length"] = self._episode_length.copy()
         state = out.state
         obs = final_obs
-        ended = np.flatnonzero(done)
+        ended = done.nonzero()[0]
         if self.autoreset and len(ended):
             fresh = self.task.reset_state(self._draw(ended))
             state = _scatter(state, ended, fresh, self.state)
