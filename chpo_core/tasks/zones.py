@@ -71,9 +71,10 @@ def place_zones(
                       target[:, 0, None, None], target[:, 1, None, None], zone_radius,
                       target_radius)
     first = np.argmax(ok, axis=2)  # index of the first valid try (0 when none is valid)
-    # Gathered by flat index with take (cheaper than three broadcast fancy indexings).
-    flat = first + PLACEMENT_TRIES * np.arange(n * num_zones).reshape(n, num_zones)
-    zone_x, zone_y, valid = cand_x.take(flat), cand_y.take(flat), ok.take(flat)
+    # Gathered by flat index with take (cheaper than three broadcast fancy indexings); the
+    # index is built zone-major, so the gathered (Z, n) arrays transpose to the layout.
+    flat = first.T + PLACEMENT_TRIES * np.arange(n * num_zones).reshape(n, num_zones).T
+    zone_x, zone_y, valid = cand_x.take(flat).T, cand_y.take(flat).T, ok.take(flat).T
     if layout == "blocking":
         along = BLOCKING_ALONG[0] + (BLOCKING_ALONG[1] - BLOCKING_ALONG[0]) * u[:, 0]
         offset = BLOCKING_OFFSET * (2.0 * u[:, 1] - 1.0)
@@ -84,10 +85,10 @@ def place_zones(
         zone_y[:, 0] = start[:, 1] + along * dy + offset * dx / length
         valid[:, 0] = _keeps_clear(zone_x[:, 0], zone_y[:, 0], start[:, 0], start[:, 1],
                                    target[:, 0], target[:, 1], zone_radius, target_radius)
-    # Zone-major (see the module docstring).
-    zone_x = np.asfortranarray(np.where(valid, zone_x, DROPPED_OFFSET))
-    zone_y = np.asfortranarray(np.where(valid, zone_y, DROPPED_OFFSET))
-    return zone_x, zone_y, np.asfortranarray(valid)
+    # np.where keeps its inputs' (zone-major) layout.
+    zone_x = np.where(valid, zone_x, DROPPED_OFFSET)
+    zone_y = np.where(valid, zone_y, DROPPED_OFFSET)
+    return zone_x, zone_y, valid
 
 
 def _keeps_clear(
@@ -211,7 +212,8 @@ def zone_cost(
     rx = zx - x0
     ry = zy - y0
     seg_len2 = sx * sx + sy * sy
-    t = np.clip((rx * sx + ry * sy) / np.where(seg_len2 > 0, seg_len2, np.inf), 0.0, 1.0)
+    t = (rx * sx + ry * sy) / np.where(seg_len2 > 0, seg_len2, np.inf)
+    np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)  # np.clip without its Python dispatch
     gap_x = rx - t * sx
     gap_y = ry - t * sy
     r2 = zone_radius * zone_radius
