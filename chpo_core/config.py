@@ -25,21 +25,34 @@ LAGRANGIAN_ALGOS = ("hppo-lag", "paddpg-lag", "pdqn-rco")
 """Algorithms with a Lagrange multiplier (:mod:`chpo_core.lagrange`)."""
 
 TASK_DEFAULTS: dict[str, dict[str, Any]] = {
-    # Table 2: minibatch 320 for Moving/Sliding, 64 for HardMove/Parking.
-    "moving": {"minibatch_size": 320, "total_steps": 2_000_000},
-    "sliding": {"minibatch_size": 320, "total_steps": 2_000_000},
-    "hardmove": {"minibatch_size": 64, "total_steps": 300_000},
-    "parking": {"minibatch_size": 64, "total_steps": 300_000},
+    # Table 2: minibatch 320 for Moving/Sliding, 64 for HardMove/Parking. Every rollout is
+    # 3200 env steps (DI-engine's HPPO); its shape is per task. The paper's estimator
+    # (lambda = 1) sums rewards until the episode ends or the rollout is cut, where it
+    # bootstraps: Moving/Sliding episodes last up to 201 steps, so their rollouts are cut
+    # every 10 steps (320 envs x 10), which keeps the Monte-Carlo part short (measured:
+    # lambda 1 with 16 x 200 reaches -0.36 on Moving after 2M steps, with 320 x 10 0.92
+    # after 800k; README, "Results"). HardMove (<= 26 steps) and Parking (<= 50) episodes
+    # end long before a 200-step cut, so 16 x 200 keeps them whole.
+    "moving": {"minibatch_size": 320, "total_steps": 2_000_000, "num_envs": 320,
+               "rollout_steps": 10},
+    "sliding": {"minibatch_size": 320, "total_steps": 2_000_000, "num_envs": 320,
+                "rollout_steps": 10},
+    "hardmove": {"minibatch_size": 64, "total_steps": 300_000, "num_envs": 16,
+                 "rollout_steps": 200},
+    "parking": {"minibatch_size": 64, "total_steps": 300_000, "num_envs": 16,
+                "rollout_steps": 200},
 }
 
 ALGO_TASK_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {
     # Off-policy budgets (one gradient step per 4 env steps is ~6-8x slower per env step than
     # CHPO here): chosen to finish in about 20 minutes with one torch thread on this 2-core
     # machine (benchmarks/baseline_results.sh).
-    **{(algo, task): {"total_steps": steps}
+    # They collect with 16 envs x 200 steps per epoch on every task (an epoch is only
+    # their logging period and the multiplier's update period).
+    **{(algo, task): {"total_steps": steps, "num_envs": 16, "rollout_steps": 200}
        for algo in ("paddpg-lag", "pdqn-rco")
-       for task, steps in (("moving", 300_000), ("sliding", 300_000), ("hardmove", 150_000),
-                           ("parking", 150_000))},
+       for task, steps in (("moving", 150_000), ("sliding", 150_000), ("hardmove", 100_000),
+                           ("parking", 100_000))},
 }
 """Per-(algo, task) defaults that override :data:`TASK_DEFAULTS` (e.g. the off-policy
 baselines' budgets); only fields left ``None`` in the config are filled."""
@@ -70,10 +83,13 @@ class TrainConfig:
     """Training seed (env i of the rollout is seeded 1000 * seed + i)."""
     total_steps: int | None = None
     """Env steps to train for (None: per-task default)."""
-    num_envs: int = 16
-    """Vectorised envs collecting each rollout."""
-    rollout_steps: int = 200
-    """Steps per env per epoch (16 x 200 = 3200, DI-engine's HPPO rollout)."""
+    num_envs: int | None = None
+    """Vectorised envs collecting each rollout (None: per-task default, 320 for
+    Moving/Sliding, 16 for HardMove/Parking)."""
+    rollout_steps: int | None = None
+    """Steps per env per epoch, where the advantage estimate bootstraps (None: per-task
+    default, 10 for Moving/Sliding, 200 for HardMove/Parking; 3200 steps per epoch either
+    way, DI-engine's HPPO rollout)."""
     update_epochs: int = 10
     """Passes over each rollout (DI-engine: 10)."""
     minibatch_size: int | None = None
@@ -150,9 +166,9 @@ class TrainConfig:
     DI-engine: 1)."""
     epsilon_end: float = 0.05
     """Off-policy: final epsilon (MP-DQN: 0.01, DI-engine: 0.1)."""
-    epsilon_steps: int = 100_000
-    """Off-policy: env steps over which epsilon and the noise sigma decay linearly
-    (DI-engine's P-DQN: 1e5)."""
+    epsilon_steps: int = 50_000
+    """Off-policy: env steps over which epsilon and the noise sigma decay linearly (a third
+    of the Moving budget; DI-engine's hybrid DDPG: 1e4, its P-DQN: 1e5, exponential)."""
     noise_sigma_start: float = 0.2
     """Off-policy: initial std of the Gaussian noise on the parameters (normalised units)."""
     noise_sigma_end: float = 0.05
@@ -185,7 +201,7 @@ class TrainConfig:
             raise ValueError(f"cost_limits must be finite and >= 0, got {self.cost_limits}")
         for name in ("num_envs", "rollout_steps", "update_epochs", "torch_threads",
                      "checkpoint_every", "cost_min_episodes", "cost_window"):
-            if getattr(self, name) < 1:
+            if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
@@ -246,9 +262,11 @@ class TrainConfig:
         from chpo_core.tasks import make_task
 
         make_task(self.task, **self.task_kwargs())
-        if self.minibatch_size is not None and not (
-            1 <= self.minibatch_size <= self.num_envs * self.rollout_steps
-        ):
+        defaults = {**TASK_DEFAULTS[self.task],
+                    **ALGO_TASK_DEFAULTS.get((self.algo, self.task), {})}
+        epoch_steps = ((self.num_envs or defaults["num_envs"])
+                       * (self.rollout_steps or defaults["rollout_steps"]))
+        if self.minibatch_size is not None and not 1 <= self.minibatch_size <= epoch_steps:
             raise ValueError(f"minibatch_size must be in [1, num_envs * rollout_steps], "
                              f"got {self.minibatch_size}")
         if self.total_steps is not None and self.total_steps < 1:
@@ -259,13 +277,18 @@ class TrainConfig:
         defaults = {**TASK_DEFAULTS[self.task],
                     **ALGO_TASK_DEFAULTS.get((self.algo, self.task), {})}
         changes = {k: v for k, v in defaults.items() if getattr(self, k) is None}
+        shaped = dataclasses.replace(self, **{k: v for k, v in changes.items()
+                                              if k in ("num_envs", "rollout_steps")})
         if "minibatch_size" in changes:
             # A rollout smaller than the paper's minibatch is one minibatch.
-            changes["minibatch_size"] = min(changes["minibatch_size"], self.steps_per_epoch)
+            changes["minibatch_size"] = min(changes["minibatch_size"], shaped.steps_per_epoch)
         return dataclasses.replace(self, **changes)
 
     @property
     def steps_per_epoch(self) -> int:
+        """Env steps per epoch (``num_envs x rollout_steps``, of the resolved config)."""
+        if self.num_envs is None or self.rollout_steps is None:
+            return self.resolved().steps_per_epoch
         return self.num_envs * self.rollout_steps
 
     def task_kwargs(self) -> dict[str, Any]:

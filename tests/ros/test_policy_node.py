@@ -181,7 +181,7 @@ def test_help_and_bad_parameters(ros_env) -> None:
     proc = subprocess.run([sys.executable, "-m", "chpo_ros.policy_node", "--help"], cwd=REPO,
                           env=ros_env(), capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and "wait_for_action_subscribers (int" in proc.stdout
-    assert "rollout_steps (int, default 200, read-only)" in proc.stdout
+    assert "rollout_steps (int, default -1, read-only)" in proc.stdout  # None: per task
     proc = subprocess.run([sys.executable, "-m", "chpo_ros.policy_node", "--ros-args", "-p",
                            "checkpoint:=/nonexistent.pt"], cwd=REPO, env=ros_env(),
                           capture_output=True, text=True, timeout=60)
