@@ -1,8 +1,11 @@
 """What the off-policy baselines (PADDPG-Lag, PDQN-Rco) share.
 
-* :func:`mlp`, :class:`ObsScaler`: the networks' building blocks (ReLU MLPs with Table 2's
-  hidden sizes; observations mapped affinely from the task's bounds to ``[-1, 1]``, a fixed
-  map, so a replayed observation is seen the same way at every update);
+* :func:`mlp`: the networks' building block (ReLU MLPs with Table 2's hidden sizes); every
+  network normalises observations with :class:`chpo_core.networks.ObsNormalizer` (running
+  mean and std, as CHPO), frozen within an epoch and updated at its end from the epoch's
+  observations (:meth:`OffPolicyAlgorithm.update_normalizers`). The task's observation
+  bounds are no substitute: Moving's speed bound is 100.5 where the speeds that matter are
+  0 to 0.5, so a bounds-scaled speed hardly varies (measured: neither method learned with it);
 * :func:`invert_gradients`: Hausknecht & Stone's (2016) inverting gradients for bounded
   outputs;
 * :func:`linear_schedule`, :func:`polyak_update`;
@@ -38,12 +41,12 @@ from torch import nn
 from chpo_core.config import TrainConfig
 from chpo_core.constraint import EpisodicCostEstimator
 from chpo_core.lagrange import make_multiplier
-from chpo_core.networks import HIDDEN_SIZES
+from chpo_core.networks import HIDDEN_SIZES, ObsNormalizer
 from chpo_core.replay import ReplayBatch, ReplayBuffer
 from chpo_core.tasks import HybridTask, HybridVectorEnv, make_task
 
-__all__ = ["HIDDEN_SIZES", "HybridAction", "ObsScaler", "OffPolicyAlgorithm", "invert_gradients",
-           "linear_schedule", "mlp", "perturb", "polyak_update"]
+__all__ = ["HIDDEN_SIZES", "HybridAction", "ObsNormalizer", "OffPolicyAlgorithm",
+           "invert_gradients", "linear_schedule", "mlp", "perturb", "polyak_update"]
 
 
 class HybridAction(NamedTuple):
@@ -69,23 +72,6 @@ def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, out_gain: float = 1.0)
         nn.init.orthogonal_(layer.weight, gain=out_gain if last else math.sqrt(2.0))
         nn.init.zeros_(layer.bias)
     return nn.Sequential(*layers)
-
-
-class ObsScaler(nn.Module):
-    """``obs -> 2 (obs - low) / (high - low) - 1`` with the task's observation bounds."""
-
-    low: torch.Tensor
-    scale: torch.Tensor
-
-    def __init__(self, low: np.ndarray, high: np.ndarray):
-        super().__init__()
-        low_t = torch.as_tensor(np.asarray(low, dtype=np.float32))
-        span = torch.as_tensor(np.asarray(high, dtype=np.float32)) - low_t
-        self.register_buffer("low", low_t)
-        self.register_buffer("scale", 2.0 / torch.clamp(span, min=1e-6))
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return (obs - self.low) * self.scale - 1.0
 
 
 # -- pure helpers --------------------------------------------------------------------------------
@@ -240,9 +226,11 @@ class OffPolicyAlgorithm:
         update_seconds = 0.0
         self.cost_estimator.start_epoch()
         episodes = EpisodeTally()
+        seen: list[np.ndarray] = []
         sums: dict[str, float] = {}
         count = 0
         for _ in range(cfg.rollout_steps):
+            seen.append(self.obs)
             k, p, action = self.explore(self.obs, self.epsilon(), self.noise_sigma())
             step = self.env.step(k, p)
             info = step.info
@@ -269,6 +257,7 @@ class OffPolicyAlgorithm:
         if episodes.costs:
             self.cost_estimator.add(np.asarray(episodes.costs))
         self.recent_returns.extend(episodes.returns)
+        self.update_normalizers(np.concatenate(seen))
         estimate = self.cost_estimator.estimate()
         self.multiplier.update(estimate.mean_cost, self.cost_limits)  # used from next epoch
         self.epoch += 1
@@ -302,6 +291,14 @@ class OffPolicyAlgorithm:
         row["time/rollout_s"] = elapsed - update_seconds
         row["time/update_s"] = update_seconds
         return row
+
+    def update_normalizers(self, obs: np.ndarray) -> None:
+        """Merge the epoch's observations into every network's (and target's) normaliser,
+        so all of them normalise identically."""
+        for net in self.networks().values():
+            for module in net.modules():
+                if isinstance(module, ObsNormalizer):
+                    module.update(obs)
 
     def loss_keys(self) -> tuple[str, ...]:
         """The ``losses/*`` columns (fixed, so rows before ``learning_starts`` have them)."""

@@ -29,9 +29,10 @@ plus Gaussian noise of std sigma on the parameters. Epsilon and sigma decay line
 ``epsilon_steps`` env steps. The replay buffer stores the executed ``(scores, params)``.
 
 Choices not in the sources: Table 2's hidden sizes for the actor and both critics (the
-critics take ``[s, scores, params]`` as input), observations scaled to ``[-1, 1]`` by the
-task's bounds, the actor's output layer initialised small (gain 0.01: near-zero scores and
-parameters at the start), targets from the target actor's outputs clipped to ``[-1, 1]``.
+critics take ``[s, scores, params]`` as input), observations normalised by running mean
+and std (:mod:`chpo_core.offpolicy`), the actor's output layer initialised small (gain
+0.01: near-zero scores and parameters at the start), targets from the target actor's
+outputs clipped to ``[-1, 1]``.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ from torch import nn
 from chpo_core.offpolicy import (
     HIDDEN_SIZES,
     HybridAction,
-    ObsScaler,
+    ObsNormalizer,
     OffPolicyAlgorithm,
     invert_gradients,
     mlp,
@@ -69,12 +70,12 @@ class PADDPGActor(nn.Module):
         self.obs_low, self.obs_high = np.asarray(obs_low), np.asarray(obs_high)
         self.hidden = tuple(hidden)
         self.explore_epsilon, self.explore_sigma = explore_epsilon, explore_sigma
-        self.scaler = ObsScaler(obs_low, obs_high)
+        self.normalizer = ObsNormalizer(len(obs_low))
         self.net = mlp(len(obs_low), hidden, num_discrete + num_params, out_gain=0.01)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """``(B, K + P)``: the scores, then the parameters (unclipped)."""
-        return self.net(self.scaler(obs))
+        return self.net(self.normalizer(obs))
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = True,
@@ -102,16 +103,16 @@ class PADDPGActor(nn.Module):
 
 
 class Critic(nn.Module):
-    """``Q(s, scores, params)``: ``[scaled s, scores, params] -> out`` values."""
+    """``Q(s, scores, params)``: ``[normalised s, scores, params] -> out`` values."""
 
     def __init__(self, obs_low: np.ndarray, obs_high: np.ndarray, action_dim: int, out: int,
                  hidden: tuple[int, ...] = HIDDEN_SIZES):
         super().__init__()
-        self.scaler = ObsScaler(obs_low, obs_high)
+        self.normalizer = ObsNormalizer(len(obs_low))
         self.net = mlp(len(obs_low) + action_dim, hidden, out)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([self.scaler(obs), action], dim=-1))
+        return self.net(torch.cat([self.normalizer(obs), action], dim=-1))
 
 
 # -- losses (pure) ---------------------------------------------------------------------------------

@@ -34,9 +34,9 @@ the Q targets of one epoch are for one penalised reward.
 Exploration (:meth:`PDQNRco.explore`): with probability epsilon a uniformly random ``k``
 with uniformly random parameters (MP-DQN), otherwise the greedy ``k`` with ``x(s)`` plus
 Gaussian noise (DI-engine's ``noise_sigma``); both annealed linearly over
-``epsilon_steps`` env steps. Observations are scaled to ``[-1, 1]`` by the task's bounds;
-Table 2's hidden sizes for both networks; the parameter network's output layer starts
-small (gain 0.01).
+``epsilon_steps`` env steps. Observations are normalised by running mean and std
+(:mod:`chpo_core.offpolicy`); Table 2's hidden sizes for both networks; the parameter
+network's output layer starts small (gain 0.01).
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ from torch import nn
 from chpo_core.offpolicy import (
     HIDDEN_SIZES,
     HybridAction,
-    ObsScaler,
+    ObsNormalizer,
     OffPolicyAlgorithm,
     invert_gradients,
     mlp,
@@ -75,18 +75,18 @@ class PDQNActor(nn.Module):
         self.obs_low, self.obs_high = np.asarray(obs_low), np.asarray(obs_high)
         self.hidden = tuple(hidden)
         self.explore_epsilon, self.explore_sigma = explore_epsilon, explore_sigma
-        self.scaler = ObsScaler(obs_low, obs_high)
+        self.normalizer = ObsNormalizer(len(obs_low))
         obs_dim = len(obs_low)
         self.param_net = mlp(obs_dim, hidden, num_params, out_gain=0.01)
         self.q_net = mlp(obs_dim + num_params, hidden, num_discrete)
 
     def params(self, obs: torch.Tensor) -> torch.Tensor:
         """``x(s)`` ``(B, P)``, unclipped (inverting gradients bound it)."""
-        return self.param_net(self.scaler(obs))
+        return self.param_net(self.normalizer(obs))
 
     def q_values(self, obs: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """``Q(s, k, x)`` for every ``k``: ``(B, K)``."""
-        return self.q_net(torch.cat([self.scaler(obs), x], dim=-1))
+        return self.q_net(torch.cat([self.normalizer(obs), x], dim=-1))
 
     @torch.no_grad()
     def greedy(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
