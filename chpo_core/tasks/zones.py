@@ -64,17 +64,28 @@ def place_zones(
     if num_zones == 0:
         empty = np.zeros((n, 0))
         return empty, empty.copy(), empty.astype(bool)
-    tries = u[:, 2:].reshape(n, num_zones, PLACEMENT_TRIES, 2)
-    cand_x = ZONE_LOW + (ZONE_HIGH - ZONE_LOW) * tries[..., 0]
-    cand_y = ZONE_LOW + (ZONE_HIGH - ZONE_LOW) * tries[..., 1]
-    ok = _keeps_clear(cand_x, cand_y, start[:, 0, None, None], start[:, 1, None, None],
-                      target[:, 0, None, None], target[:, 1, None, None], zone_radius,
-                      target_radius)
-    first = np.argmax(ok, axis=2)  # index of the first valid try (0 when none is valid)
-    # Gathered by flat index with take (cheaper than three broadcast fancy indexings); the
-    # index is built zone-major, so the gathered (Z, n) arrays transpose to the layout.
-    flat = first.T + PLACEMENT_TRIES * np.arange(n * num_zones).reshape(n, num_zones).T
-    zone_x, zone_y, valid = cand_x.take(flat).T, cand_y.take(flat).T, ok.take(flat).T
+    # Candidates as (2, Z, tries, n): x and y in one array, so that each operation does both,
+    # and the env axis last, so that broadcasting the start and target runs along it (an
+    # inner axis of 2 or 8 makes numpy's broadcasting loop several times slower). A reset is
+    # a few dozen envs, so the number of calls is the cost. The arithmetic is _keeps_clear's.
+    tries = u[:, 2:].reshape(n, num_zones, PLACEMENT_TRIES, 2).transpose(3, 1, 2, 0)
+    cand = np.multiply(ZONE_HIGH - ZONE_LOW, tries, order="C")
+    cand += ZONE_LOW
+    a = cand - start.T[:, None, None, :]
+    b = cand - target.T[:, None, None, :]
+    a *= a
+    b *= b
+    ok = (np.sqrt(a[0] + a[1]) >= zone_radius + START_MARGIN) & (
+        np.sqrt(b[0] + b[1]) >= target_radius + zone_radius + START_MARGIN
+    )
+    first = np.argmax(ok, axis=1)  # (Z, n): the first valid try (0 when none is valid)
+    # Gathered by flat index into the (Z, tries, n) blocks: (Z, n) arrays, whose transposes
+    # are the zone-major (n, Z) layout.
+    flat = first * n
+    flat += (PLACEMENT_TRIES * n) * np.arange(num_zones)[:, None] + np.arange(n)
+    valid = ok.reshape(-1).take(flat).T
+    zone_x = cand[0].reshape(-1).take(flat).T
+    zone_y = cand[1].reshape(-1).take(flat).T
     if layout == "blocking":
         along = BLOCKING_ALONG[0] + (BLOCKING_ALONG[1] - BLOCKING_ALONG[0]) * u[:, 0]
         offset = BLOCKING_OFFSET * (2.0 * u[:, 1] - 1.0)
