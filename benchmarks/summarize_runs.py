@@ -30,8 +30,19 @@ def summarize(run: Path) -> dict | None:
         "train_reward": sum(float(r["charts/episodic_return"]) for r in last) / len(last),
         "train_cost": sum(float(r["charts/episodic_cost"]) for r in last) / len(last),
         "ca_ratio": float(rows[-1]["switch/ca_ratio"]),
+        "shape": f"{cfg.get('num_envs') or 16} x {cfg.get('rollout_steps') or 200}",
+        "multiplier": (float(rows[-1]["lagrange/multiplier"])
+                       if "lagrange/multiplier" in rows[-1] else None),
         "eval": ev, "heldout_200": extra,
     }
+
+
+def _switch_column(s: dict) -> str:
+    if s["multiplier"] is not None:
+        return f"lambda {s['multiplier']:.3f}"
+    if s["ca_ratio"] != s["ca_ratio"]:  # nan: the method has no switch
+        return ""
+    return f"{s['ca_ratio']:.3f}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,18 +51,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path)
     args = parser.parse_args(argv)
     rows = [s for s in (summarize(r) for r in sorted(args.runs)) if s is not None]
-    lines = ["| run | task | algo | lambda | env steps | train time | eval reward (40 ep.) | "
-             "eval cost | success | C/A | 200-ep. reward / cost |",
-             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| run | task | algo | GAE lambda | envs x steps | env steps | train time | "
+             "eval reward (40 ep.) | eval cost | success | C/A or final Lagrange multiplier | "
+             "200-ep. reward / cost |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for s in rows:
         ev, h = s["eval"], s["heldout_200"]
         held = (f"{h['reward_mean']:.2f} ± {h['reward_std']:.2f} / {h['cost_mean']:.2f}"
                 if h else "")
         lines.append(
-            f"| {s['run']} | {s['task']} | {s['algo']} | {s['gae_lambda']} | {s['steps']:,} | "
+            f"| {s['run']} | {s['task']} | {s['algo']} | {s['gae_lambda']} | {s['shape']} | "
+            f"{s['steps']:,} | "
             f"{s['minutes']:.1f} min | {ev['reward_mean']:.2f} ± {ev['reward_std']:.2f} | "
             f"{ev['cost_mean']:.2f} ± {ev['cost_std']:.2f} | {ev['success_rate']:.2f} | "
-            f"{s['ca_ratio']:.3f} | {held} |")
+            f"{_switch_column(s)} | {held} |")
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
