@@ -28,9 +28,9 @@ DEMO_TASKS = ("moving", "sliding", "hardmove", "parking")
 PLOTTED_EPISODES = 3
 DEMO_STEPS = 800_000
 """Training budget of the demo: about 4 minutes on this project's 2-core machines."""
-DEMO_GAE_LAMBDA = 0.95
-"""The demo uses GAE lambda 0.95 (DI-engine's HPPO value), which learns Moving several
-times faster than the paper's lambda = 1 (see the README's results)."""
+DEMO_GAE_LAMBDA = TrainConfig.gae_lambda
+"""The demo trains with the defaults: the paper's estimator (lambda = 1) on Moving's
+320-env x 10-step rollouts (see the README's results)."""
 
 
 def main(argv: list[str] | None = None) -> int:
