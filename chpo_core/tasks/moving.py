@@ -29,7 +29,9 @@ def wrap_heading(a: np.ndarray) -> np.ndarray:
     There ``fmod`` is an exact subtraction of one period (Sterbenz), so two selects replace
     ``np.remainder``, which is several times slower.
     """
-    return np.where(a >= TWO_PI, a - TWO_PI, np.where(a < 0.0, a + TWO_PI, a + 0.0))
+    # One addition of the selected shift: a - 2 pi is a + (-2 pi) exactly, and a + 0.0 turns
+    # -0.0 into Python's +0.0. Five operations instead of seven.
+    return a + np.where(a >= TWO_PI, -TWO_PI, np.where(a < 0.0, TWO_PI, 0.0))
 
 
 @dataclass(frozen=True)
@@ -90,9 +92,10 @@ class Moving(PointTask):
         turn = (k == 1).nonzero()[0]
         brake = (k == 2).nonzero()[0]
         v = s.v.copy()
-        v[accelerate] = v.take(accelerate) + MAX_ACCELERATION * (p[:, 0].take(accelerate) + 1) / 2
-        v_brake = v.take(brake)
-        v[brake] = np.where(v_brake < BRAKE, 0.0, v_brake - BRAKE)
+        # a = 0.5 * (p + 1) / 2 is (p + 1) * 0.25 exactly: both scale by powers of two.
+        v[accelerate] = v.take(accelerate) + (p[:, 0].take(accelerate) + 1) * (MAX_ACCELERATION / 2)
+        # v < 0.1 -> 0, else v - 0.1: the same as max(v - 0.1, 0), since v - 0.1 < 0 iff v < 0.1.
+        v[brake] = np.maximum(v.take(brake) - BRAKE, 0.0)
         theta, cos_theta, sin_theta = s.theta.copy(), s.cos_theta.copy(), s.sin_theta.copy()
         turned = wrap_heading(s.theta.take(turn) + MAX_TURN * p[:, 1].take(turn))
         theta[turn] = turned
