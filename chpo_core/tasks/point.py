@@ -237,7 +237,7 @@ class PointTask(HybridTask[PointState]):
         # Built as rows of an (obs_dim, N) buffer: each row write is one contiguous
         # (casting) copy, where the column writes of an (N, obs_dim) array are strided and
         # two to four times slower; one transposing copy at the end gives (N, obs_dim).
-        obs = np.empty((NUM_BASE_OBS + 2 * self.num_zones, n), dtype=dtype)
+        obs: np.ndarray = np.empty((NUM_BASE_OBS + 2 * self.num_zones, n), dtype=dtype)
         obs[0] = state.x
         obs[1] = state.y
         obs[2] = state.v
