@@ -2,7 +2,7 @@
 # `make install` (or any target that needs it) creates from requirements/lock.txt.
 #
 #   make install    create/refresh .venv: pinned deps, chpo_msgs interfaces, chpo (editable)
-#   make demo       short headless demo run into runs/demo
+#   make demo       short headless demo run into runs/demo, then continued through ROS 2
 #   make test       all tests not marked slow (ROS tests included, on a private domain)
 #   make test-slow  only the tests marked slow
 #   make bench      benchmark scripts
@@ -79,8 +79,11 @@ $(STAMP): $(MSG_STAMP) pyproject.toml $(PKG_INITS)
 	$(ROS_ENV) $(PY) -c "import torch, rclpy; from chpo_msgs.msg import Observation; print('venv ok: torch', torch.__version__)"
 	touch $@
 
+# Headless CHPO training + eval (chpo_core.demo), then the same run continued and evaluated
+# through the ROS 2 nodes (chpo_ros.demo: sims, policy, recorder, learner via chpo-launch).
 demo: $(STAMP)
 	$(ROS_ENV) $(PY) -m chpo_core.demo --out runs/demo
+	$(ROS_ENV) $(SHM_CLEAN) $(PY) -m chpo_ros.demo --run runs/demo --out runs/demo/ros
 
 test: $(STAMP)
 	$(ROS_ENV) $(SHM_CLEAN) $(PY) -m pytest -q -m "not slow" $(PYTEST_ARGS)

@@ -44,7 +44,7 @@ from chpo_msgs.msg import TaskSpec as TaskSpecMsg
 from rcl_interfaces.msg import SetParametersResult
 
 from chpo_core.algos.chpo import CHPO
-from chpo_core.checkpoint import save_checkpoint, sha256_of
+from chpo_core.checkpoint import load_checkpoint, save_checkpoint, sha256_of
 from chpo_core.config import TrainConfig
 from chpo_core.policy import PolicyOutput
 from chpo_core.training import ProgressLog
@@ -76,6 +76,14 @@ class LearnerConfig:
                           "empty: runs/ros_<task>_<date>_<time>.")
     config_json: str = option("", "A TrainConfig JSON (a run's config.json) replacing the "
                               "individual training parameters.")
+    resume: str = option("", "Continue training from this checkpoint (a checkpoint.pt, or a "
+                         "run folder holding one, e.g. a headless run): network, optimizer, "
+                         "epoch and step counters, cost estimator and RNG states. The "
+                         "training configuration is config_json's if given, else the "
+                         "checkpoint's (num_envs = the learner's envs; a total_steps >= 0 "
+                         "parameter overrides it); max_epochs counts from epoch 0, as "
+                         "headless. The checkpoint's env state is not used: the sims are "
+                         "the envs.")
     transition_topic: str = option("/transition", "The recorder's Transition topic.")
     policy_update_topic: str = option("/policy_update", "Topic of the published PolicyUpdate.")
     wait_for_transition_publishers: int = option(
@@ -111,6 +119,45 @@ def run_epoch(algo: CHPO, rollout: Rollout, rollout_seconds: float = float("nan"
     return algo.learn(batch, stats, rollout_seconds), stats
 
 
+def resume_checkpoint(path: str) -> dict[str, Any]:
+    """The checkpoint at ``path`` (a file, or a run folder's ``checkpoint.pt``), loaded with
+    ``weights_only=True``; ``ValueError`` naming the parameter otherwise."""
+    file = Path(path)
+    if file.is_dir():
+        file = file / CHECKPOINT_NAME
+    try:
+        state = load_checkpoint(file)
+    except Exception as err:  # missing file, not a weights-only checkpoint, ...
+        raise ValueError(f"parameter resume: cannot load {str(file)!r}: {err}") from None
+    if not isinstance(state, dict) or not {"config", "model", "counters"} <= set(state):
+        raise ValueError(f"parameter resume: {str(file)!r} is not a CHPO checkpoint")
+    return state
+
+
+def resumed_config(state: dict[str, Any], num_envs: int, total_steps: int = -1
+                   ) -> TrainConfig:
+    """The checkpoint's ``TrainConfig`` for ``num_envs`` envs (``total_steps >= 0``
+    replaces its budget)."""
+    data = {**state["config"], "num_envs": num_envs}
+    if total_steps is not None and total_steps >= 0:
+        data["total_steps"] = total_steps
+    try:
+        return TrainConfig.from_dict(data).resolved()
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"parameter resume: the checkpoint's config is not usable: {err}"
+                         ) from None
+
+
+def load_resumed(algo: CHPO, state: dict[str, Any], path: str = "") -> None:
+    """Load a checkpoint's learner state into ``algo`` (everything but the env state, which
+    the sims own; the checkpoint may come from a run with another number of envs)."""
+    if state.get("architecture") != algo.model.architecture():
+        raise ValueError(f"parameter resume: the network of {path!r} "
+                         f"{state.get('architecture')} is not the one of this config "
+                         f"{algo.model.architecture()}")
+    algo.load_state_dict({**state, "env": algo.state_dict()["env"]})
+
+
 class LearnerNode(ChpoNode):
     """The CHPO learner node (module docstring)."""
 
@@ -120,20 +167,28 @@ class LearnerNode(ChpoNode):
         params = declare_config(self, TrainParams)
         namespaces = list(cfg.env_namespaces) or ["/env_0"]
         self.env_index = {ns.strip("/"): i for i, ns in enumerate(namespaces)}
-        self.train_cfg: TrainConfig = train_config(params, len(namespaces), cfg.config_json)
+        resume_state = resume_checkpoint(cfg.resume) if cfg.resume else None
+        if resume_state is not None and not cfg.config_json:
+            self.train_cfg = resumed_config(resume_state, len(namespaces), params.total_steps)
+        else:
+            self.train_cfg = train_config(params, len(namespaces), cfg.config_json)
         self.algo = CHPO(self.train_cfg)
+        if resume_state is not None:
+            load_resumed(self.algo, resume_state, cfg.resume)
         self._pending_cfg: TrainConfig | None = None
         spec = self.algo.task.spec
         self.out = Path(cfg.out_dir) if cfg.out_dir else Path("runs") / time.strftime(
             f"ros_{self.train_cfg.task}_%Y%m%d_%H%M%S")
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.json").write_text(json.dumps(self.train_cfg.to_dict(), indent=2))
-        self.log = ProgressLog(self.out, keep_epochs=0, tensorboard=cfg.tensorboard)
+        self.log = ProgressLog(self.out, keep_epochs=self.algo.epoch,
+                               tensorboard=cfg.tensorboard)
         tc = self.train_cfg
         assert tc.total_steps is not None
         self.total_epochs = (cfg.max_epochs if cfg.max_epochs
                              else math.ceil(tc.total_steps / tc.steps_per_epoch))
-        self.assembler = RolloutAssembler(len(namespaces), tc.rollout_steps, spec.num_costs)
+        self.assembler = RolloutAssembler(len(namespaces), tc.rollout_steps, spec.num_costs,
+                                          version=self.algo.epoch)
         self.spec_ok: dict[str, bool | None] = dict.fromkeys(self.env_index)
         for ns in namespaces:
             name = ns.strip("/")
@@ -154,6 +209,9 @@ class LearnerNode(ChpoNode):
         if cfg.stats_period > 0:
             self.create_timer(cfg.stats_period, self._log_waiting)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        if resume_state is not None:
+            self.get_logger().info(f"resumed from {cfg.resume} at epoch {self.algo.epoch}, "
+                                   f"global step {self.algo.global_step}")
         self.get_logger().info(
             f"training {tc.algo} on {tc.task!r}: {len(namespaces)} env(s) x "
             f"{tc.rollout_steps} steps per epoch, {self.total_epochs} epoch(s), into {self.out}")

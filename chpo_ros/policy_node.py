@@ -30,10 +30,12 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -91,6 +93,9 @@ class PolicyConfig:
     exit_on_mismatch: bool = option(False, "Exit (code 1) when a TaskSpec does not match.")
     stats_period: float = option(10.0, "Seconds between statistics log lines (0: off).",
                                  low=0.0, high=1e6)
+    episodes_json: str = option("", "At shutdown, write every episode seen (env, episode id, "
+                                "return, costs, length, success) and their mean to this JSON "
+                                "file (empty: off).")
 
     def __post_init__(self) -> None:
         for ns in self.env_namespaces:
@@ -144,6 +149,7 @@ class _Env:
         self.pub: Any = None
         self.meter: EpisodeMeter | None = None
         self.episodes: list[tuple[float, np.ndarray, int, bool]] = []
+        self.episode_ids: list[int] = []
 
 
 class PolicyNode(ChpoNode):
@@ -277,6 +283,7 @@ class PolicyNode(ChpoNode):
         ended = env.meter.observe(obs)
         if ended is not None:
             env.episodes.append(ended)
+            env.episode_ids.append(int(obs.episode_id))
             self.get_logger().info(
                 f"[{env.name}] episode {obs.episode_id}: return {ended[0]:.3f}, cost "
                 f"{np.round(ended[1], 3).tolist()}, length {ended[2]}, success {ended[3]}")
@@ -335,8 +342,25 @@ class PolicyNode(ChpoNode):
                 "length": float(np.mean([e[2] for e in eps])),
                 "success_rate": float(np.mean([e[3] for e in eps]))}
 
+    def episode_records(self) -> list[dict[str, Any]]:
+        """Every episode seen, env by env in order: what ``episodes_json`` holds."""
+        return [{"env": env.name, "episode_id": e_id, "return": float(ret),
+                 "cost": np.asarray(cost, dtype=float).tolist(), "length": int(length),
+                 "success": bool(success)}
+                for env in self.envs
+                for e_id, (ret, cost, length, success) in zip(env.episode_ids, env.episodes,
+                                                              strict=True)]
+
     def on_stop(self, spin: Callable[[float], None]) -> None:
         self.log_stats()
+        if self.cfg.episodes_json:
+            path = Path(self.cfg.episodes_json)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_text(json.dumps({"version": self.core.version,
+                                       "summary": self.episode_summary(),
+                                       "episodes": self.episode_records()}, indent=1))
+            tmp.replace(path)
         summary = self.episode_summary()
         if summary["episodes"]:
             self.get_logger().info(

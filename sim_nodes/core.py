@@ -28,6 +28,10 @@ time minus the publication time of the observation it answers. A backend with a
 ``command(k, p)`` method (a robot) gets every accepted action when it arrives and the
 fallback when the hold expires; its ``step`` then only measures (docs/robot_bridge.md).
 
+**Seeds**: an explicit ``reset(seed)`` seeds the env; later automatic resets continue its
+generator (as headless training does), or with ``seed_stride = S > 0`` re-seed episode ``j``
+with ``seed + j S`` (as headless evaluation does: each episode a fresh env seeded in turn).
+
 **Episodes**: step 0 of an episode has reward 0 and no flags. When a step ends the episode
 (``terminated``, or ``truncated`` by ``max_episode_steps``), the core returns the terminal
 observation ``(e, T)`` (which no action answers) followed by ``(e + 1, 0)`` from an automatic
@@ -75,9 +79,17 @@ class SimStats:
 
 class _CoreBase:
     def __init__(self, backend: EnvBackend, *, action_timeout: float = 1.0,
-                 max_episode_steps: int = 0, max_episodes: int = 0):
+                 max_episode_steps: int = 0, max_episodes: int = 0, seed_stride: int = 0):
         if action_timeout < 0:
             raise ValueError(f"action_timeout must be >= 0, got {action_timeout}")
+        if seed_stride < 0:
+            raise ValueError(f"seed_stride must be >= 0, got {seed_stride}")
+        self.seed_stride = int(seed_stride)
+        """> 0: every automatic reset re-seeds, episode ``j`` after a seeded reset with
+        ``s`` getting ``s + j * seed_stride`` (a fresh env per episode, as headless
+        evaluation runs them); 0: later episodes continue the env's generator."""
+        self._seed_base: int | None = None
+        self._seeded_episodes = 0
         self.backend = backend
         self.spec = backend.spec
         self.action_timeout = float(action_timeout)
@@ -99,8 +111,16 @@ class _CoreBase:
         return self.episode_id, self.step_id
 
     def reset(self, seed: int | None = None, now: float = 0.0) -> ObservationData:
-        """Start a new episode (``episode_id + 1``, step 0); returns its first observation."""
+        """Start a new episode (``episode_id + 1``, step 0); returns its first observation.
+
+        ``seed=None`` continues the generator, or with ``seed_stride`` re-seeds with the next
+        seed of the last explicit one."""
+        if seed is not None:
+            self._seed_base, self._seeded_episodes = int(seed), 0
+        elif self.seed_stride and self._seed_base is not None:
+            seed = self._seed_base + self.seed_stride * self._seeded_episodes
         obs = self.backend.reset(seed)
+        self._seeded_episodes += 1
         self.episode_id += 1
         self.step_id = 0
         self.stats.resets += 1

@@ -49,6 +49,10 @@ class ServerConfig:
                        choices=("lockstep", "realtime"))
     seed: int = option(0, "Seed of the first episode (later episodes continue the RNG "
                        "stream); -1: unseeded.", low=-1, high=MAX_SEED)
+    seed_stride: int = option(
+        0, "0: later episodes continue the RNG stream; S > 0: episode j is seeded "
+        "seed + j * S (a fresh env per episode, as headless evaluation; with N sims seeded "
+        "seed + i, S = N gives each episode its own seed).", low=0, high=MAX_SEED)
     rate_hz: float = option(20.0, "Real-time mode: steps per second.", low=0.01, high=10_000.0)
     action_timeout: float = option(
         1.0, "Seconds without a valid action before the fallback action is applied (lockstep: "
@@ -104,7 +108,7 @@ class EnvServerNode(ChpoNode):
         core_cls = LockstepCore if cfg.lockstep else RealtimeCore
         self.core = core_cls(self.backend, action_timeout=cfg.effective_timeout,
                              max_episode_steps=cfg.max_episode_steps,
-                             max_episodes=cfg.max_episodes)
+                             max_episodes=cfg.max_episodes, seed_stride=cfg.seed_stride)
 
         self.spec_pub = self.create_publisher(TaskSpecMsg, itf.TASK_SPEC, itf.LATCHED,
                                               qos_overriding_options=itf.QOS_OVERRIDES)

@@ -200,3 +200,36 @@ def test_realtime_backend_command_hook_gets_actions_on_arrival() -> None:
     assert backend.commands == [1]
     core.on_tick(now=0.5)  # stale: the fallback is commanded
     assert backend.commands == [1, core.spec.fallback_discrete]
+
+
+def test_seed_stride_gives_each_episode_a_fresh_seeded_env_like_headless_evaluation() -> None:
+    """With ``seed_stride = S``, episode ``j`` after ``reset(s)`` is a fresh env seeded
+    ``s + j S``: sim ``i`` of ``N`` (seeded ``s + i``, ``S = N``) runs exactly the held-out
+    episodes ``s + i + j N`` of headless ``run_episodes`` (one fresh env each)."""
+    from chpo_core.rollout import run_episodes
+
+    task, seed, stride, episodes = make_task("moving"), 1_000_000, 2, 2
+
+    def act(obs, env, index):  # the same action function headless and through the core
+        k = (np.abs(obs[:, 0] * 1000).astype(np.int64)) % 3
+        return k, np.tanh(obs[:, :2]).astype(np.float64)
+
+    headless = run_episodes(task, act, stride * episodes, seed=seed)
+    for i in range(stride):
+        core = LockstepCore(TaskBackend(make_task("moving")), action_timeout=0.0,
+                            seed_stride=stride)
+        first = core.reset(seed + i)
+        current, totals, j = first, 0.0, 0
+        while j < episodes:
+            k, p = act(current.obs[None, :], None, None)
+            out = core.on_action(ActionData(current.episode_id, current.step_id, int(k[0]),
+                                            p[0].astype(np.float32)), 0.0)
+            totals += out[0].reward
+            if out[0].done:
+                assert totals == pytest.approx(headless.returns[i + stride * j], abs=1e-9)
+                j, totals = j + 1, 0.0
+                if j < episodes:
+                    assert out[1].step_id == 0
+            current = out[-1]
+    with pytest.raises(ValueError, match="seed_stride"):
+        LockstepCore(TaskBackend(make_task("moving")), seed_stride=-1)
