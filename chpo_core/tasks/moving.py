@@ -106,9 +106,13 @@ class Moving(PointTask):
     def _move(self, s: PointState, k: np.ndarray, p: np.ndarray) -> PointState:
         n = self._primitive(s, k, p)
         step = DT * n.v  # (DT * v) * cos, the reference's left-to-right order
+        # x + (step * cos), the sum written into the product's temporary.
+        x = np.multiply(step, n.cos_theta)
+        x += s.x
+        y = np.multiply(step, n.sin_theta)
+        y += s.y
         # Moving goes along its heading: phi is theta.
-        return n._replace(x=s.x + step * n.cos_theta, y=s.y + step * n.sin_theta,
-                          phi=n.theta, cos_phi=n.cos_theta, sin_phi=n.sin_theta)
+        return n._replace(x=x, y=y, phi=n.theta, cos_phi=n.cos_theta, sin_phi=n.sin_theta)
 
     def _step_length(self, moved: PointState) -> np.ndarray:
         # The step goes dt * v along a unit vector (Sliding too): one multiply instead of

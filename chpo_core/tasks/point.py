@@ -70,9 +70,14 @@ class PointState(NamedTuple):
 
 
 def distance(x: np.ndarray, y: np.ndarray, target: np.ndarray) -> np.ndarray:
+    # sqrt(dx * dx + dy * dy) in place in the two temporaries (an allocation costs about as
+    # much as the arithmetic at 4096 envs).
     dx = x - target[:, 0]
     dy = y - target[:, 1]
-    return np.sqrt(dx * dx + dy * dy)
+    dx *= dx
+    dy *= dy
+    dx += dy
+    return np.sqrt(dx, out=dx)
 
 
 @dataclass(frozen=True)
@@ -210,14 +215,18 @@ class PointTask(HybridTask[PointState]):
         success = self._success(d, v)
         # The episode ends on success, on leaving the field or at the step limit; as in the
         # reference, out_of_field excludes success and timeout excludes both.
-        outside = np.maximum(np.abs(x), np.abs(y)) > FIELD
+        abs_x = np.abs(x)
+        outside = np.maximum(abs_x, np.abs(y), out=abs_x) > FIELD
         terminated = success | outside
         out_of_field = outside & ~success
         late = step > self.max_step
         timeout = late & ~terminated
         terminated |= late
-        progress = d_prev - d - STEP_PENALTY
-        reward = np.where(terminated, np.where(success, progress + 1, -1.0), progress)
+        reward = d_prev - d
+        reward -= STEP_PENALTY  # the progress, and the reward of the envs that go on
+        # The few ended envs: progress + 1 on success, else -1.
+        ended = terminated.nonzero()[0]
+        reward[ended] = np.where(success.take(ended), reward.take(ended) + 1, -1.0)
         z = zones.zone_cost(
             state.x, state.y, x, y, state.zone_x, state.zone_y, state.zone_valid,
             state.zone_inside, state.zone_clearance, self.zone_radius, self.cost_mode,

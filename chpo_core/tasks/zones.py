@@ -206,7 +206,8 @@ def zone_cost(
         sx = x1 - x0
         sy = y1 - y0
         step_length = np.sqrt(sx * sx + sy * sy)
-    clearance_after = clearance_before - step_length - CLEARANCE_SLACK
+    clearance_after = clearance_before - step_length
+    clearance_after -= CLEARANCE_SLACK
     rows = (clearance_after <= 0).nonzero()[0]
     if rows.size == 0 or zone_x.shape[1] == 0:
         return ZoneStep(cost, in_zone, inside_before, clearance_after)
