@@ -224,21 +224,29 @@ def zone_cost(
     rx = zx - x0
     ry = zy - y0
     seg_len2 = sx * sx + sy * sy
-    t = (rx * sx + ry * sy) / np.where(seg_len2 > 0, seg_len2, np.inf)
+    # (Temporaries are reused in place below: fewer allocations, the same values.)
+    t = rx * sx
+    t += ry * sy
+    t /= np.where(seg_len2 > 0, seg_len2, np.inf)
     np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)  # np.clip without its Python dispatch
-    gap_x = rx - t * sx
-    gap_y = ry - t * sy
+    rx -= t * sx  # the gap from the nearest point of the segment to the centre
+    ry -= t * sy
+    rx *= rx
+    ry *= ry
+    rx += ry
     r2 = zone_radius * zone_radius
     if cost_mode == "entry":
         ok_entry = ok & ~inside_before.T.take(rows, axis=1)
     else:
         ok_entry = ok
-    touches = ok_entry & (gap_x * gap_x + gap_y * gap_y <= r2)
+    touches = ok_entry & (rx <= r2)
     cost[rows] = touches.any(axis=0)
     # The end point: inside each disk (closed), and a fresh clearance bound.
-    ex = zx - x1
+    dist2 = zx - x1
     ey = zy - y1
-    dist2 = ex * ex + ey * ey
+    dist2 *= dist2
+    ey *= ey
+    dist2 += ey
     inside_rows = ok & (dist2 <= r2)
     in_zone[rows] = inside_rows.any(axis=0)
     inside_after = inside_before.copy(order="K")  # keeps the zone-major layout
