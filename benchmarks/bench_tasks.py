@@ -42,16 +42,20 @@ CASES = [
 NUM_ENVS = (1, 64, 4096)
 
 
-def interleaved_best(runs: list, repeats: int) -> list[float]:
-    """Best wall time of each run over ``repeats`` rounds, the runs taking turns each round
-    (so a burst of other load on the machine hits both sides of a ratio alike)."""
+def interleaved_best(runs: list, repeats: int) -> tuple[list[float], list[float]]:
+    """Best wall time and best CPU time of each run over ``repeats`` rounds, the runs taking
+    turns each round (so a burst of other load on the machine hits both sides of a ratio
+    alike). CPU time (``time.process_time``; numpy runs single-threaded here) leaves out the
+    time the process waits for a core, so it is the steadier figure on a loaded machine."""
     best = [float("inf")] * len(runs)
+    best_cpu = [float("inf")] * len(runs)
     for _ in range(repeats):
         for i, run in enumerate(runs):
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             run()
             best[i] = min(best[i], time.perf_counter() - start)
-    return best
+            best_cpu[i] = min(best_cpu[i], time.process_time() - start_cpu)
+    return best, best_cpu
 
 
 def vector_runner(name: str, kwargs: dict, num_envs: int, steps: int):
@@ -93,6 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     repeats = 3 if args.quick else 7
     rows = []
+    load_start = os.getloadavg()[0]
     for name, kwargs, make_ref in CASES:
         spec = make_task(name, **kwargs).spec
         scalar_steps = 2_000 if args.quick else 20_000
@@ -101,30 +106,38 @@ def main(argv: list[str] | None = None) -> int:
         for n in NUM_ENVS:
             steps = max(20, min(2_000, 200_000 // n)) // (4 if args.quick else 1)
             vector_run, vector_count = vector_runner(name, kwargs, n, steps)
-            t_scalar, t_vector = interleaved_best([scalar_run, vector_run], repeats)
+            (t_scalar, t_vector), (c_scalar, c_vector) = interleaved_best(
+                [scalar_run, vector_run], repeats)
             scalar, rate = scalar_count / t_scalar, vector_count / t_vector
+            cpu_speedup = (vector_count / c_vector) / (scalar_count / c_scalar)
             rows.append({"task": name, "kwargs": kwargs, "num_envs": n, "steps_per_s": rate,
-                         "scalar_steps_per_s": scalar, "speedup": rate / scalar})
+                         "scalar_steps_per_s": scalar, "speedup": rate / scalar,
+                         "speedup_cpu_time": cpu_speedup})
             print(f"{name:9s} num_envs={n:5d}  {rate:12,.0f} steps/s   scalar {scalar:9,.0f}"
-                  f"   x{rate / scalar:6.1f}", flush=True)
+                  f"   x{rate / scalar:6.1f}   (CPU time x{cpu_speedup:6.1f})", flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     machine = {"python": platform.python_version(), "numpy": np.__version__,
                "cpus": os.cpu_count(), "machine": platform.machine(),
-               "date": time.strftime("%Y-%m-%d")}
+               "date": time.strftime("%Y-%m-%d"),
+               "load_average_1min": [round(load_start, 2), round(os.getloadavg()[0], 2)]}
     (out / "tasks.json").write_text(json.dumps({"machine": machine, "rows": rows}, indent=2))
-    lines = ["| task | num_envs | vectorised steps/s | scalar steps/s | speed-up |",
-             "|---|---:|---:|---:|---:|"]
+    lines = ["| task | num_envs | vectorised steps/s | scalar steps/s | speed-up | "
+             "speed-up (CPU time) |", "|---|---:|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(f"| {r['task']} | {r['num_envs']} | {r['steps_per_s']:,.0f} | "
-                     f"{r['scalar_steps_per_s']:,.0f} | {r['speedup']:.1f}x |")
+                     f"{r['scalar_steps_per_s']:,.0f} | {r['speedup']:.1f}x | "
+                     f"{r['speedup_cpu_time']:.1f}x |")
     lines.append("")
     lines.append(f"Python {machine['python']}, numpy {machine['numpy']}, {machine['cpus']} cores "
-                 f"({machine['machine']}), {machine['date']}; `make bench`.")
+                 f"({machine['machine']}), {machine['date']}; 1-min load average "
+                 f"{machine['load_average_1min'][0]} at the start, "
+                 f"{machine['load_average_1min'][1]} at the end; `make bench`.")
     (out / "tasks.md").write_text("\n".join(lines) + "\n")
     moving = next(r for r in rows if r["task"] == "moving" and r["num_envs"] == 4096)
     print(f"goal: Moving (4 zones) at 4096 envs >= 50x scalar: x{moving['speedup']:.1f} "
-          f"{'MET' if moving['speedup'] >= 50 else 'NOT MET'}")
+          f"{'MET' if moving['speedup'] >= 50 else 'NOT MET'} (wall time), "
+          f"x{moving['speedup_cpu_time']:.1f} (CPU time)")
     return 0
 
 
