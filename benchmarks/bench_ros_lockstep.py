@@ -35,6 +35,7 @@ import re
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -47,6 +48,7 @@ STATS_LINE = re.compile(
     r"\[INFO\] \[(?P<t>[\d.]+)\] \[(?P<node>[^\]]+)\]: steps=(?P<steps>\d+),.*"
     r"action latency p50=(?P<p50>[\d.]+) ms p99=(?P<p99>[\d.]+) ms max=(?P<max>[\d.]+) ms"
     r" \(n=(?P<n>\d+)\)")
+STARTED_LINE = re.compile(r"chpo-launch: started (?P<label>\S+) \(pid (?P<pid>\d+)\)")
 
 
 def ros_env() -> dict[str, str]:
@@ -109,6 +111,8 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
             executor.spin_once(timeout_sec=0.05)
         rtts: list[float] = []
         k = 0
+        print("MEASURE_START", flush=True)
+        cpu0 = time.process_time()
         start = time.perf_counter()
         while time.perf_counter() - start < duration:
             sent = time.perf_counter()
@@ -120,11 +124,13 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
             rtts.append(time.perf_counter() - sent)
             k += 1
         wall = time.perf_counter() - start
+        cpu = time.process_time() - cpu0
         warm = np.asarray(rtts[len(rtts) // 10:])  # drop the first 10 %
         print(json.dumps({"round_trips": len(rtts), "per_s": len(rtts) / wall,
                           "mean_ms": 1e3 * float(warm.mean()),
                           "p50_ms": 1e3 * float(np.percentile(warm, 50)),
-                          "p99_ms": 1e3 * float(np.percentile(warm, 99))}))
+                          "p99_ms": 1e3 * float(np.percentile(warm, 99)),
+                          "ping_cpu_ms": 1e3 * cpu / len(rtts)}), flush=True)
         return 0
     finally:
         executor.shutdown(timeout_sec=1.0)
@@ -139,22 +145,47 @@ def ping_pong(executor: str, duration: float, env: dict[str, str], listener: boo
     others = [subprocess.Popen([*cmd, role, *args], env=env, stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL)
               for role in (["pong", "listen"] if listener else ["pong"])]
+    roles = ["pong", "listen"] if listener else ["pong"]
     try:
-        ping = subprocess.run([*cmd, "ping", *args], capture_output=True, text=True,
-                              env={**env, "BENCH_READERS": "2" if listener else "1"},
-                              timeout=duration + 90)
+        ping = subprocess.Popen([*cmd, "ping", *args], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True,
+                                env={**env, "BENCH_READERS": "2" if listener else "1"})
+        assert ping.stdout is not None
+        before: dict[int, float] = {}
+        result: dict[str, Any] | None = None
+        for line in ping.stdout:  # CPU of the others over exactly the measured loop
+            if line.startswith("MEASURE_START"):
+                before = {p.pid: cpu_seconds(p.pid) for p in others}
+            elif line.startswith("{"):
+                after = {p.pid: cpu_seconds(p.pid) for p in others}
+                result = json.loads(line)
+                for role, proc in zip(roles, others, strict=True):
+                    result[f"{role}_cpu_ms"] = 1e3 * (after[proc.pid] - before[proc.pid]) / (
+                        result["round_trips"])
+        err = ping.stderr.read() if ping.stderr else ""
+        ping.wait(timeout=duration + 90)
     finally:
         for proc in others:
             proc.terminate()  # our own children, by their PID (SIGTERM)
             proc.wait(timeout=15)
-    if ping.returncode != 0:
-        raise RuntimeError(f"ping failed: {ping.stderr[-2000:]}")
-    return json.loads(ping.stdout.strip().splitlines()[-1])
+    if ping.returncode != 0 or result is None:
+        raise RuntimeError(f"ping failed: {err[-2000:]}")
+    return result
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` (all its threads), from /proc."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 # ---------------------------------------------------------------------------- the graph
-def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[str, str]
-              ) -> dict[str, Any]:
+def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[str, str],
+              composed: bool = False) -> dict[str, Any]:
     import yaml
 
     from chpo_ros.graph import training_graph
@@ -173,10 +204,35 @@ def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[
     path = tmp / "graph.yaml"
     path.write_text(yaml.safe_dump(graph))
     duration = 2 * window + 0.5 * window  # warm-up window, measured window, margin
-    proc = subprocess.run([sys.executable, "-m", "chpo_ros.launch", str(path), "--duration",
-                           str(duration)], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=duration + 180)
-    out = proc.stdout + proc.stderr
+    cmd = [sys.executable, "-m", "chpo_ros.launch", str(path), "--duration", str(duration)]
+    if composed:
+        cmd += ["--composed", "--executor", executor]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    lines_out: list[str] = []
+    pids: dict[str, int] = {"launch": proc.pid} if composed else {}
+    samples: list[tuple[float, dict[str, float]]] = []
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines_out.append(line)
+            m = STARTED_LINE.search(line)
+            if m:
+                pids[m["label"]] = int(m["pid"])
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    deadline = time.monotonic() + duration + 180
+    while proc.poll() is None and time.monotonic() < deadline:
+        samples.append((time.time(), {label: cpu_seconds(pid) for label, pid in
+                                      list(pids.items())}))
+        time.sleep(0.1)
+    if proc.poll() is None:
+        proc.terminate()  # our own child, by its PID
+    proc.wait(timeout=60)
+    reader.join(timeout=10)
+    out = "".join(lines_out)
     per_env: dict[str, list[dict[str, float]]] = {}
     for m in STATS_LINE.finditer(out):
         per_env.setdefault(m["node"], []).append(
@@ -184,6 +240,18 @@ def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[
     if len(per_env) != num_envs or any(len(v) < 2 for v in per_env.values()):
         raise RuntimeError(f"too few statistics lines (exit {proc.returncode}):\n"
                            f"{out[-4000:]}")
+    # CPU per env step of each process over the measured window (the samples nearest to the
+    # window's two statistics lines; /proc times are robust to other load on the machine)
+    first = next(iter(per_env.values()))
+    t_a, t_b = first[-2]["t"], first[-1]["t"]
+    s_a = min(samples, key=lambda x: abs(x[0] - t_a))
+    s_b = min(samples, key=lambda x: abs(x[0] - t_b))
+    steps = sum(v[-1]["steps"] - v[-2]["steps"] for v in per_env.values())
+    steps *= (s_b[0] - s_a[0]) / (t_b - t_a)  # the samples' interval, not the lines'
+    cpu_ms: dict[str, float] = {}
+    for label in s_b[1]:
+        if label in s_a[1]:
+            cpu_ms[label] = round(1e3 * (s_b[1][label] - s_a[1][label]) / steps, 4)
     rates, p50, p99 = [], [], []
     for lines in per_env.values():
         a, b = lines[-2], lines[-1]
@@ -192,7 +260,8 @@ def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[
         p99.append(b["p99"])
     return {"envs": num_envs, "steps_per_s": sum(rates), "steps_per_s_per_env": min(rates),
             "p50_ms": max(p50), "p99_ms": max(p99), "bag": bag, "executor": executor,
-            "window_s": window}
+            "window_s": window, "composed": composed, "cpu_ms_per_step": cpu_ms,
+            "cpu_ms_per_step_total": round(sum(cpu_ms.values()), 4)}
 
 
 def write_results(results: dict[str, Any], out: Path) -> None:
@@ -204,7 +273,8 @@ def write_results(results: dict[str, Any], out: Path) -> None:
         "",
         f"Measured {results['date']} ({results['executor']} executor, {results['window_s']} s "
         f"windows, bag {'on' if results['bag'] else 'off'}; load average "
-        f"{results['load_average']}).",
+        f"{results['load_average']} at the start, {results.get('load_average_end')} at the "
+        f"end, 2 cores shared with other work).",
         "",
         "| run | env steps/s | round trip p50 | p99 | cost per step / ping-pong |",
         "|---|---:|---:|---:|---:|",
@@ -218,9 +288,28 @@ def write_results(results: dict[str, Any], out: Path) -> None:
                      f"{ppl['mean_ms'] / pp['mean_ms']:.2f} |")
     for g in results["graphs"]:
         ratio = (1e3 / g["steps_per_s_per_env"]) / pp["mean_ms"]
-        lines.append(f"| sim x{g['envs']} + policy (+ recorder, learner) | "
+        lines.append(f"| sim x{g['envs']} + policy (+ recorder, learner)"
+                     f"{', composed' if g.get('composed') else ''} | "
                      f"{g['steps_per_s']:.0f} | {g['p50_ms']:.3f} ms | {g['p99_ms']:.3f} ms | "
                      f"{ratio:.2f} |")
+    pp_cpu = pp.get("ping_cpu_ms", float("nan")) + pp.get("pong_cpu_ms", float("nan"))
+    lines += ["", "CPU per env step (ms, user + system from /proc over the measured window; "
+              "robust to the other load on the machine):", "",
+              "| run | per process | total | total / bare ping-pong |", "|---|---|---:|---:|",
+              f"| bare ping-pong | ping {pp.get('ping_cpu_ms', float('nan')):.3f}, pong "
+              f"{pp.get('pong_cpu_ms', float('nan')):.3f} | {pp_cpu:.3f} | 1.00 |"]
+    if ppl:
+        tot = sum(ppl.get(f"{r}_cpu_ms", float("nan")) for r in ("ping", "pong", "listen"))
+        lines.append(f"| ping-pong + listener | ping {ppl.get('ping_cpu_ms', float('nan')):.3f}, "
+                     f"pong {ppl.get('pong_cpu_ms', float('nan')):.3f}, listener "
+                     f"{ppl.get('listen_cpu_ms', float('nan')):.3f} | {tot:.3f} | "
+                     f"{tot / pp_cpu:.2f} |")
+    for g in results["graphs"]:
+        cpu = g.get("cpu_ms_per_step", {})
+        per = ", ".join(f"{k} {v:.3f}" for k, v in cpu.items())
+        tot = g.get("cpu_ms_per_step_total", float("nan"))
+        lines.append(f"| sim x{g['envs']}{' composed' if g.get('composed') else ''} | {per} | "
+                     f"{tot:.3f} | {tot / pp_cpu:.2f} |")
     lines += ["", "Goals: >= 1500 steps/s for one env, p99 <= 1 ms, cost per step <= 2x "
               "ping-pong. The round trip of the graph includes the policy's inference. "
               "Cost per step = 1 / (steps/s of one env) over the bare ping-pong's mean round "
@@ -238,6 +327,8 @@ def main() -> int:
     parser.add_argument("--executor", default="events", choices=("events", "single"),
                         help="executor of every process (the nodes' default: events)")
     parser.add_argument("--bag", action="store_true", help="the recorder also writes its bag")
+    parser.add_argument("--composed", action="store_true",
+                        help="also run each graph composed (chpo-launch --composed: one process)")
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     parser.add_argument("--role", choices=("ping", "pong", "listen"), help=argparse.SUPPRESS)
     opts = parser.parse_args()
@@ -253,6 +344,10 @@ def main() -> int:
         "ping_pong_listener": ping_pong(opts.executor, opts.window, env, listener=True),
         "graphs": [graph_run(n, opts.window, opts.executor, opts.bag, env) for n in opts.envs],
     }
+    if opts.composed:
+        results["graphs"] += [graph_run(n, opts.window, opts.executor, opts.bag, env,
+                                        composed=True) for n in opts.envs]
+    results["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     write_results(results, Path(opts.out))
     return 0
 

@@ -105,6 +105,16 @@ class BagWriter:
         if self._unflushed >= self.flush_every:
             self.flush()
 
+    def write_serialized(self, topic: str, data: bytes, msg_type: str, timestamp_ns: int
+                         ) -> None:
+        """Append an already serialised message of type ``msg_type`` (``type_name``)."""
+        self.add_topic(topic, msg_type)
+        self._writer.write(self._connections[topic], int(timestamp_ns), data)
+        self.count += 1
+        self._unflushed += 1
+        if self._unflushed >= self.flush_every:
+            self.flush()
+
     def flush(self) -> None:
         """Close the pending chunk and hand it to the OS (and the disk, with ``fsync``)."""
         storage = self._writer.storage

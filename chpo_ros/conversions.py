@@ -491,6 +491,39 @@ def join_transition(obs: Observation, action: HybridAction | None, next_obs: Obs
     return msg
 
 
+def join_transition_data(obs: ObservationData, action: ActionData | None,
+                         next_obs: ObservationData, sequence: int, *,
+                         fallback: tuple[int, Any] | None = None, stamp_ns: int = 0
+                         ) -> TransitionData:
+    """:func:`join_transition` on the parsed twins (what the recorder does per step, with
+    ``chpo_ros.wire`` decoding and encoding the samples): the same checks, the same fields."""
+    key = (obs.episode_id, obs.step_id)
+    if (next_obs.episode_id, next_obs.step_id) != (key[0], key[1] + 1):
+        raise ValueError(f"next observation {(next_obs.episode_id, next_obs.step_id)} does "
+                         f"not follow {key}")
+    if len(next_obs.obs) != len(obs.obs):
+        raise ValueError(f"Observation.obs lengths differ: {len(obs.obs)} != "
+                         f"{len(next_obs.obs)}")
+    if action is not None:
+        if (action.episode_id, action.step_id) != key:
+            raise ValueError(f"action {(action.episode_id, action.step_id)} does not answer "
+                             f"observation {key}")
+        k, p = action.discrete, action.params
+        lp_d, lp_c = action.log_prob_discrete, action.log_prob_continuous
+        version, source = action.policy_version, action.source
+    else:
+        if fallback is None:
+            raise ValueError("no action and no fallback action to record")
+        k, p = int(fallback[0]), fallback[1]
+        lp_d = lp_c = float("nan")
+        version, source = 0, SOURCE_FALLBACK
+    return TransitionData(
+        int(sequence), key[0], key[1], obs.obs, k, p, lp_d, lp_c, version, source,
+        next_obs.reward, next_obs.costs, next_obs.obs, next_obs.terminated,
+        next_obs.truncated, next_obs.success, next_obs.fallback_applied,
+        next_obs.action_rejected, stamp_ns, obs.frame_id)
+
+
 class TransitionBatch(NamedTuple):
     """``T`` transitions stacked as arrays (what a learner turns into its rollout buffer)."""
 

@@ -53,12 +53,12 @@ from chpo_ros.conversions import (
     PolicyUpdateData,
     build_policy_update,
     parse_task_spec,
-    parse_transition,
 )
 from chpo_ros.params import declare_config, describe, option
 from chpo_ros.rollout_assembly import Rollout, RolloutAssembler
 from chpo_ros.runtime import ChpoNode, main_for
 from chpo_ros.train_params import TrainParams, train_config, updated_config
+from chpo_ros.wire import decode_transition
 
 START_PERIOD_S = 0.05
 START_GRACE_S = 0.3
@@ -195,9 +195,10 @@ class LearnerNode(ChpoNode):
             self.create_subscription(
                 TaskSpecMsg, f"{ns.rstrip('/')}/{itf.TASK_SPEC}",
                 lambda msg, name=name: self._on_spec(name, msg), itf.LATCHED)
+        # raw samples decoded by chpo_ros.wire (docs/ros.md, "Lockstep speed")
         self.transition_sub = self.create_subscription(
             Transition, cfg.transition_topic, self._on_transition, itf.TRANSITIONS,
-            qos_overriding_options=itf.QOS_OVERRIDES)
+            qos_overriding_options=itf.QOS_OVERRIDES, raw=True)
         self.update_pub = self.create_publisher(PolicyUpdate, cfg.policy_update_topic,
                                                 itf.LATCHED)
         self.started = False
@@ -263,19 +264,25 @@ class LearnerNode(ChpoNode):
             f"{self.assembler.stats.as_dict()}")
 
     # -- training -------------------------------------------------------------------------
-    def _on_transition(self, msg: Transition) -> None:
-        env = self.env_index.get(msg.header.frame_id)
+    def _on_transition(self, sample: bytes) -> None:
+        try:
+            t = decode_transition(sample)
+        except ValueError as err:
+            self.get_logger().warning(f"undecodable transition ignored: {err}",
+                                      throttle_duration_sec=5.0)
+            return
+        env = self.env_index.get(t.frame_id)
         if env is None:
             self.unknown_envs += 1
-            self.get_logger().warning(f"transition of unknown env {msg.header.frame_id!r} "
+            self.get_logger().warning(f"transition of unknown env {t.frame_id!r} "
                                       f"ignored", throttle_duration_sec=5.0)
             return
-        if self.spec_ok[msg.header.frame_id] is False or self.finished:
+        if self.spec_ok[t.frame_id] is False or self.finished:
             return
-        kind = self.assembler.add(env, parse_transition(msg, copy=True))
+        kind = self.assembler.add(env, t)
         if kind == "stale":
             self.get_logger().info(
-                f"stale transition (version {msg.policy_version} < "
+                f"stale transition (version {t.policy_version} < "
                 f"{self.assembler.version}) not used", throttle_duration_sec=5.0)
         self._maybe_update()
 

@@ -25,6 +25,19 @@ another step, e.g. ``reset_task``). Those answers make no on-policy transition, 
 not counted: the learner, which uses policy-sourced transitions of the current version
 only, then still gets exactly ``rollout_steps`` per env.
 
+**A stalled env** (``stall_timeout > 0``, batching): when some envs that may answer have an
+observation pending and the others have none, the batch waits at most ``stall_timeout``
+seconds (from the first pending observation). Then :meth:`check_stall` answers the pending
+envs without the missing ones (a *partial batch*, ``stats.partial_batches``; the missing
+envs are returned so the node can name them), and so on at every further timeout, so one
+sim that stops answering no longer holds the others forever. A missing env rejoins the
+batch with its next observation. A run with a partial batch is no longer the headless
+rollout (the generator's draws differ); the learner still needs ``rollout_steps``
+transitions of every env, so the graph's next update waits for the stalled env (or its
+restart). An env that has not sent its first observation yet is always waited for (the
+start of a graph may take long on a loaded machine; a partial batch there would make the
+whole run differ from headless). ``stall_timeout = 0`` waits forever.
+
 **Waiting for the learner** (``wait_for_update``): nothing is answered until the first
 update with a version >= the core's own arrives (the learner publishes its initial weights
 as soon as it listens to the recorder, so no transition is produced before it can be
@@ -155,6 +168,8 @@ class PolicyStats:
     """Answers the sim did not apply (fallback_applied next) or whose step was cut."""
     held: int = 0
     """Observations that had to wait for a new policy version (the on-policy pause)."""
+    partial_batches: int = 0
+    """Batches answered without an env that had no observation within ``stall_timeout``."""
     updates: int = 0
     ignored_updates: int = 0
     """Updates whose version was not newer than the current one."""
@@ -194,11 +209,17 @@ class PolicyCore:
 
     def __init__(self, model: HybridActorCritic, num_envs: int, *, version: int = 0,
                  seed: int = 0, deterministic: bool = False, rollout_steps: int = 0,
-                 batch_envs: bool = False, wait_for_update: bool = False):
+                 batch_envs: bool = False, wait_for_update: bool = False,
+                 stall_timeout: float = 0.0):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if rollout_steps < 0:
             raise ValueError(f"rollout_steps must be >= 0, got {rollout_steps}")
+        if stall_timeout < 0:
+            raise ValueError(f"stall_timeout must be >= 0, got {stall_timeout}")
+        self.stall_timeout = float(stall_timeout)
+        self._waiting_since: float | None = None
+        """When the incomplete batch got its first pending observation (batching)."""
         self.model = model
         self.actor = LeanActor(model)
         self.num_envs = num_envs
@@ -232,8 +253,10 @@ class PolicyCore:
         return version > self.version or (not self.active and version == self.version)
 
     # -- inputs --------------------------------------------------------------------------
-    def observe(self, env: int, obs: ObservationData) -> list[tuple[int, ActionData]]:
-        """A (checked) observation of env ``env``; returns the answers to publish now."""
+    def observe(self, env: int, obs: ObservationData, now: float = 0.0
+                ) -> list[tuple[int, ActionData]]:
+        """A (checked) observation of env ``env`` at time ``now`` (seconds, monotonic; used
+        by ``stall_timeout``); returns the answers to publish now."""
         self.stats.observations += 1
         key = (int(obs.episode_id), int(obs.step_id))
         newest = self._newest[env]
@@ -260,6 +283,10 @@ class PolicyCore:
         was_held = self.held(env)
         self._pending[env] = obs
         out = self._release()
+        if out or not self.batch_envs:
+            self._waiting_since = None
+        elif self._waiting_since is None:
+            self._waiting_since = now
         if was_held and self._pending[env] is not None:
             self.stats.held += 1
         return out
@@ -277,6 +304,30 @@ class PolicyCore:
         self.used = [0] * self.num_envs
         self.stats.updates += 1
         return self._release()
+
+    def check_stall(self, now: float) -> tuple[list[tuple[int, ActionData]], list[int]]:
+        """Batching with ``stall_timeout``: if the incomplete batch has waited that long,
+        answer its pending envs; returns ``(answers, the envs answered without)``."""
+        if not self.batch_envs or not self.stall_timeout or not self.active:
+            return [], []
+        free = [i for i in range(self.num_envs) if not self.held(i)]
+        ready = [i for i in free if self._pending[i] is not None]
+        missing = [i for i in free if self._pending[i] is None]
+        if not ready:
+            self._waiting_since = None
+            return [], []
+        if not missing:  # cannot happen (the batch would have been answered); be safe
+            self._waiting_since = None
+            return self._release(), []
+        if any(self._newest[i] is None for i in missing):
+            return [], []  # an env that has not started yet is waited for (start-up)
+        if self._waiting_since is None:  # e.g. left incomplete by an update: wait from now
+            self._waiting_since = now
+        if now - self._waiting_since < self.stall_timeout:
+            return [], []
+        self._waiting_since = None
+        self.stats.partial_batches += 1
+        return self._answer(ready), missing
 
     # -- answering -----------------------------------------------------------------------
     def _release(self) -> list[tuple[int, ActionData]]:

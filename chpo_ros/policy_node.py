@@ -51,8 +51,6 @@ from chpo_core.tasks import make_task
 from chpo_ros import interfaces as itf
 from chpo_ros.conversions import (
     ActionData,
-    build_action,
-    parse_observation,
     parse_policy_update,
     parse_task_spec,
 )
@@ -60,6 +58,7 @@ from chpo_ros.params import declare_config, describe, option
 from chpo_ros.policy_core import EpisodeMeter, NetworkShape, PolicyCore
 from chpo_ros.runtime import ChpoNode, main_for
 from chpo_ros.train_params import FixedTrainParams, train_config
+from chpo_ros.wire import decode_observation, encode_action
 
 GATE_PERIOD_S = 0.01
 MAX_CHECKPOINT_BYTES = 1 << 30
@@ -81,6 +80,11 @@ class PolicyConfig:
                        "checkpoint, else train.", choices=("auto", "train", "eval"))
     batch_envs: bool = option(True, "Train mode: act on the envs of one rollout step in one "
                               "batch, as headless training does.")
+    stall_timeout: float = option(
+        10.0, "Train mode with batch_envs: seconds a batch waits for an env with no "
+        "observation while others have one; then the others are answered without it (a "
+        "partial batch, logged; no longer the headless rollout). 0: wait forever.",
+        low=0.0, high=86_400.0)
     wait_for_learner: bool = option(True, "Train mode: answer nothing before the learner's "
                                     "first PolicyUpdate.")
     initial_version: int = option(-1, "Policy version of the initial weights (-1: the "
@@ -145,7 +149,8 @@ class _Env:
         self.obs_dim = 0
         self.num_costs = 0
         self.gated = False
-        self.queue: list[Observation] = []
+        self.queue: list[bytes] = []
+        """Serialised observations that arrived before the gate opened."""
         self.pub: Any = None
         self.meter: EpisodeMeter | None = None
         self.episodes: list[tuple[float, np.ndarray, int, bool]] = []
@@ -191,7 +196,8 @@ class PolicyNode(ChpoNode):
         self.core = PolicyCore(
             model, len(namespaces), version=version, seed=seed, deterministic=deterministic,
             rollout_steps=self.train_cfg.rollout_steps if train and self.train_cfg else 0,
-            batch_envs=train and cfg.batch_envs, wait_for_update=train and cfg.wait_for_learner)
+            batch_envs=train and cfg.batch_envs, wait_for_update=train and cfg.wait_for_learner,
+            stall_timeout=cfg.stall_timeout)
 
         self.envs: list[_Env] = []
         for i, ns in enumerate(namespaces):
@@ -202,9 +208,10 @@ class PolicyNode(ChpoNode):
                                             qos_overriding_options=itf.QOS_OVERRIDES)
             self.create_subscription(TaskSpecMsg, prefix + itf.TASK_SPEC,
                                      lambda msg, env=env: self._on_spec(env, msg), itf.LATCHED)
+            # raw: serialised samples, decoded by chpo_ros.wire (docs/ros.md, "Lockstep speed")
             self.create_subscription(Observation, prefix + itf.OBSERVATION,
                                      lambda msg, env=env: self._on_obs(env, msg), itf.CONTROL,
-                                     qos_overriding_options=itf.QOS_OVERRIDES)
+                                     qos_overriding_options=itf.QOS_OVERRIDES, raw=True)
             self.envs.append(env)
         self._told_waiting = False
         self.rejected_updates: list[str] = []
@@ -212,6 +219,8 @@ class PolicyNode(ChpoNode):
         self.create_subscription(PolicyUpdate, cfg.policy_update_topic, self._on_update,
                                  itf.LATCHED)
         self._gate_timer: Any = self.create_timer(GATE_PERIOD_S, self._open_gates)
+        if self.core.batch_envs and len(self.envs) > 1 and cfg.stall_timeout > 0:
+            self.create_timer(min(cfg.stall_timeout / 4, 1.0), self._check_stall)
         if cfg.stats_period > 0:
             self.create_timer(cfg.stats_period, self.log_stats)
         source = cfg.checkpoint or "a fresh network"
@@ -247,7 +256,7 @@ class PolicyNode(ChpoNode):
             self._gate_timer = self.create_timer(GATE_PERIOD_S, self._open_gates)
         self._open_gates()
 
-    def _on_obs(self, env: _Env, msg: Observation) -> None:
+    def _on_obs(self, env: _Env, msg: bytes) -> None:
         if env.ok is False:
             return
         if not env.gated:
@@ -272,9 +281,9 @@ class PolicyNode(ChpoNode):
             self.destroy_timer(self._gate_timer)
             self._gate_timer = None
 
-    def _process(self, env: _Env, msg: Observation) -> None:
+    def _process(self, env: _Env, msg: bytes) -> None:
         try:
-            obs = parse_observation(msg, obs_dim=env.obs_dim, copy=True)
+            obs = decode_observation(msg, obs_dim=env.obs_dim)
         except ValueError as err:
             self.get_logger().warning(f"[{env.name}] bad observation ignored: {err}",
                                       throttle_duration_sec=1.0)
@@ -287,12 +296,22 @@ class PolicyNode(ChpoNode):
             self.get_logger().info(
                 f"[{env.name}] episode {obs.episode_id}: return {ended[0]:.3f}, cost "
                 f"{np.round(ended[1], 3).tolist()}, length {ended[2]}, success {ended[3]}")
-        answers = self.core.observe(env.index, obs)
+        answers = self.core.observe(env.index, obs, time.monotonic())
         if not self.core.active and not self._told_waiting:
             self._told_waiting = True
             self.get_logger().info(f"waiting for the learner's first PolicyUpdate on "
                                    f"{self.cfg.policy_update_topic} before answering")
         self._publish(answers)
+
+    def _check_stall(self) -> None:
+        answers, missing = self.core.check_stall(time.monotonic())
+        if answers:
+            names = [self.envs[i].name for i in missing]
+            self.get_logger().warning(
+                f"no observation from {names} for {self.cfg.stall_timeout} s while the other "
+                f"envs wait: answering them without it (partial batch "
+                f"{self.core.stats.partial_batches})", throttle_duration_sec=5.0)
+            self._publish(answers)
 
     def _on_update(self, msg: PolicyUpdate) -> None:
         try:
@@ -325,7 +344,7 @@ class PolicyNode(ChpoNode):
         stamp = self.get_clock().now().nanoseconds
         for i, action in answers:
             env = self.envs[i]
-            env.pub.publish(build_action(action._replace(stamp_ns=stamp, frame_id=env.name)))
+            env.pub.publish(encode_action(action._replace(stamp_ns=stamp, frame_id=env.name)))
 
     # -- logging --------------------------------------------------------------------------
     def log_stats(self) -> None:

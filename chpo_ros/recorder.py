@@ -28,11 +28,13 @@ from rclpy.qos import QoSProfile
 
 from chpo_ros import interfaces as itf
 from chpo_ros.bag import BagWriter, type_name
-from chpo_ros.conversions import f32_field, join_transition, parse_task_spec
+from chpo_ros.conversions import f32_field, join_transition_data, parse_task_spec
 from chpo_ros.joiner import TransitionJoiner
 from chpo_ros.params import declare_config, describe, option
 from chpo_ros.runtime import ChpoNode, main_for
+from chpo_ros.wire import decode_action, decode_observation, encode_transition
 
+TRANSITION_TYPE = type_name(Transition)
 DRAIN_QUIET_S = 0.3
 """On stop, keep recording until no message came for this long ..."""
 DRAIN_MAX_S = 5.0
@@ -139,31 +141,48 @@ class RecorderNode(ChpoNode):
         if not first:
             self.get_logger().warning(f"[{env.name}] new TaskSpec for {spec.task_name!r}")
             return
-        def on_obs(msg: Observation) -> None:
+        # raw samples, decoded / encoded by chpo_ros.wire (no message objects per step)
+        def on_obs(sample: bytes) -> None:
             self.last_activity = time.monotonic()
-            self._emit(env, env.joiner.add_observation(msg))
+            try:
+                data = decode_observation(sample)
+            except ValueError as err:
+                self._undecodable(env, err)
+                return
+            self._emit(env, env.joiner.add_observation(data))
 
-        def on_act(msg: HybridAction) -> None:
+        def on_act(sample: bytes) -> None:
             self.last_activity = time.monotonic()
-            self._emit(env, env.joiner.add_action(msg))
+            try:
+                data = decode_action(sample)
+            except ValueError as err:
+                self._undecodable(env, err)
+                return
+            self._emit(env, env.joiner.add_action(data))
 
         env.subscriptions += [
             self.create_subscription(Observation, self._topic(ns, itf.OBSERVATION), on_obs,
-                                     INPUT_QOS, qos_overriding_options=itf.QOS_OVERRIDES),
+                                     INPUT_QOS, qos_overriding_options=itf.QOS_OVERRIDES,
+                                     raw=True),
             self.create_subscription(HybridAction, self._topic(ns, itf.ACTION), on_act,
-                                     INPUT_QOS, qos_overriding_options=itf.QOS_OVERRIDES),
+                                     INPUT_QOS, qos_overriding_options=itf.QOS_OVERRIDES,
+                                     raw=True),
         ]
         self.get_logger().info(f"[{env.name}] recording {spec.task_name!r}")
+
+    def _undecodable(self, env: _Env, err: ValueError) -> None:
+        self.get_logger().warning(f"[{env.name}] undecodable sample ignored: {err}",
+                                  throttle_duration_sec=1.0)
 
     def _emit(self, env: _Env, joined: list[tuple[Any, Any, Any]]) -> None:
         for obs, action, next_obs in joined:
             stamp = self.get_clock().now().nanoseconds
-            msg = join_transition(obs, action, next_obs, self.sequence, fallback=env.fallback,
-                                  stamp_ns=stamp)
+            sample = encode_transition(join_transition_data(
+                obs, action, next_obs, self.sequence, fallback=env.fallback, stamp_ns=stamp))
             self.sequence += 1
             if self.bag is not None:
-                self.bag.write(self.transition_topic, msg, stamp)
-            self.transition_pub.publish(msg)
+                self.bag.write_serialized(self.transition_topic, sample, TRANSITION_TYPE, stamp)
+            self.transition_pub.publish(sample)
 
     def log_stats(self) -> None:
         for env in self.envs.values():

@@ -15,10 +15,12 @@ stalled on these machines.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import rclpy
@@ -153,7 +155,21 @@ def main_for(factory: Callable[[], ChpoNode], args: list[str] | None = None, *,
             print(f"{plain[0] if plain else 'node'}: invalid configuration: {err}",
                   file=sys.stderr, flush=True)
             return 2
-        run_nodes([node], executor, lambda: bool(stop))
+        profile_dir = os.environ.get("CHPO_ROS_PROFILE", "")
+        if profile_dir:  # cProfile of the whole spin (benchmarks, docs/ros.md)
+            import cProfile
+
+            profiler = cProfile.Profile(time.thread_time)  # this thread's CPU
+            profiler.enable()
+            try:
+                run_nodes([node], executor, lambda: bool(stop))
+            finally:
+                profiler.disable()
+                Path(profile_dir).mkdir(parents=True, exist_ok=True)
+                name = node.get_fully_qualified_name().strip("/").replace("/", "__")
+                profiler.dump_stats(str(Path(profile_dir) / f"{name}.prof"))
+        else:
+            run_nodes([node], executor, lambda: bool(stop))
         return node.exit_code
     finally:
         if executor is not None:

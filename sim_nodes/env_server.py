@@ -28,10 +28,10 @@ from chpo_ros.conversions import (
     ObservationData,
     build_observation,
     build_task_spec,
-    parse_action,
 )
 from chpo_ros.params import declare_config, option, update_config
 from chpo_ros.runtime import ChpoNode
+from chpo_ros.wire import decode_action, encode_observation
 from sim_nodes.backends import EnvBackend
 from sim_nodes.core import LockstepCore, RealtimeCore
 
@@ -114,9 +114,11 @@ class EnvServerNode(ChpoNode):
                                               qos_overriding_options=itf.QOS_OVERRIDES)
         self.obs_pub = self.create_publisher(Observation, itf.OBSERVATION, itf.CONTROL,
                                              qos_overriding_options=itf.QOS_OVERRIDES)
+        # raw: the callback gets the serialised sample, decoded by chpo_ros.wire (no message
+        # objects on the per-step path; docs/ros.md, "Lockstep speed")
         self.action_sub = self.create_subscription(
             HybridAction, itf.ACTION, self._on_action, itf.CONTROL,
-            qos_overriding_options=itf.QOS_OVERRIDES)
+            qos_overriding_options=itf.QOS_OVERRIDES, raw=True)
         self.reset_srv = self.create_service(ResetTask, itf.RESET_SERVICE, self._on_reset)
         self.spec_pub.publish(build_task_spec(spec, self._now_ns()))
 
@@ -136,12 +138,17 @@ class EnvServerNode(ChpoNode):
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def _publish(self, items: Iterable[ObservationData]) -> Observation | None:
+    def _publish(self, items: Iterable[ObservationData], as_message: bool = False
+                 ) -> Observation | None:
+        """Publish ``items`` (serialised by ``chpo_ros.wire``); with ``as_message`` the last
+        one is also returned as a message (the ``reset_task`` response)."""
         msg = None
         stamp = self._now_ns()
         for data in items:
-            msg = build_observation(data._replace(stamp_ns=stamp, frame_id=self.frame_id))
-            self.obs_pub.publish(msg)
+            data = data._replace(stamp_ns=stamp, frame_id=self.frame_id)
+            self.obs_pub.publish(encode_observation(data))
+            if as_message:
+                msg = build_observation(data)
             if data.action_rejected:
                 self.get_logger().warning(
                     f"action rejected at {(data.episode_id, data.step_id - 1)}: "
@@ -181,9 +188,14 @@ class EnvServerNode(ChpoNode):
         self._publish([self._start(cfg.seed if cfg.seed >= 0 else None)])
         self.get_logger().info(f"episode {self.core.episode_id} started")
 
-    def _on_action(self, msg: HybridAction) -> None:
-        action = parse_action(msg)
+    def _on_action(self, sample: bytes) -> None:
         now = time.monotonic()
+        try:
+            action = decode_action(sample)
+        except ValueError as err:  # not a HybridAction of this layout: never a step
+            self.get_logger().warning(f"undecodable action ignored: {err}",
+                                      throttle_duration_sec=1.0)
+            return
         if self.cfg.lockstep:
             out = self.core.on_action(action, now)  # type: ignore[union-attr]
             if out:
@@ -224,7 +236,7 @@ class EnvServerNode(ChpoNode):
             response.accepted = False
             response.reason = f"reset failed: {err}"
             return response
-        msg = self._publish([first])
+        msg = self._publish([first], as_message=True)
         response.accepted = True
         response.reason = ""
         assert msg is not None

@@ -177,3 +177,42 @@ def test_network_shape_and_episode_meter() -> None:
     assert meter.observe(obs(0, 0)) is None and meter.observe(obs(0, 1)) is None
     ret, cost, length, success = meter.observe(obs(0, 2, done=True))
     assert (ret, cost.tolist(), length, success) == (2.0, [1.0], 2, False)
+
+
+def test_stall_timeout_answers_the_others_without_a_stalled_env() -> None:
+    """Batching: an env with no observation holds the batch for ``stall_timeout`` seconds at
+    most; then the waiting envs are answered without it, and it rejoins with its next one."""
+    core = PolicyCore(model(), 3, batch_envs=True, stall_timeout=2.0)
+    assert core.observe(0, obs(0, 0), now=0.0) == []  # env 1 and 2 have not started yet
+    assert core.check_stall(5.0) == ([], [])  # start-up: waited for, however long
+    assert [i for i, _ in core.observe(1, obs(0, 0), now=5.0)] == []
+    out = core.observe(2, obs(0, 0), now=6.0)
+    assert [i for i, _ in out] == [0, 1, 2] and core.stats.partial_batches == 0
+    assert core.observe(0, obs(0, 1), now=10.0) == []
+    assert core.observe(1, obs(0, 1), now=10.5) == []  # env 2 stalls
+    assert core.check_stall(11.9) == ([], [])
+    answers, missing = core.check_stall(12.0)
+    assert [i for i, _ in answers] == [0, 1] and missing == [2]
+    assert core.stats.partial_batches == 1 and core.stats.act_calls == 2
+    assert core.check_stall(20.0) == ([], [])  # nothing pending: nothing to time out
+    assert core.observe(0, obs(0, 2), now=21.0) == []
+    assert core.observe(1, obs(0, 2), now=21.0) == []
+    assert core.check_stall(22.9) == ([], [])
+    assert [i for i, _ in core.check_stall(23.0)[0]] == [0, 1]
+    # env 2 comes back: with the others' next observations the batch is whole again
+    assert core.observe(2, obs(0, 1), now=24.0) == []
+    assert core.observe(0, obs(0, 3), now=24.1) == []
+    out = core.observe(1, obs(0, 3), now=24.2)
+    assert [i for i, _ in out] == [0, 1, 2] and core.stats.partial_batches == 2
+    assert core.check_stall(100.0) == ([], [])
+
+
+def test_stall_timeout_zero_waits_forever_and_no_batching_never_stalls() -> None:
+    core = PolicyCore(model(), 2, batch_envs=True)
+    assert core.observe(0, obs(0, 0), now=0.0) == []
+    assert core.check_stall(1e9) == ([], [])
+    single = PolicyCore(model(), 2, batch_envs=False, stall_timeout=1.0)
+    assert len(single.observe(0, obs(0, 0), now=0.0)) == 1
+    assert single.check_stall(1e9) == ([], [])
+    with pytest.raises(ValueError, match="stall_timeout"):
+        PolicyCore(model(), 2, stall_timeout=-1.0)

@@ -1,0 +1,275 @@
+"""The per-step messages (Observation, HybridAction, Transition) as CDR bytes, without
+message objects (docs/ros.md, "Lockstep speed").
+
+A typed rclpy subscription turns every sample into a Python message object (the generated
+``__init__`` builds a ``Header`` and a ``Time``, every field goes through a property
+setter), and a typed publish converts that object back field by field before rmw
+serialises it; :mod:`chpo_ros.conversions` then converts between the object and
+``ObservationData`` / ``ActionData``. On the per-step path (sim <-> policy <-> recorder ->
+learner) the nodes skip all of it: they subscribe with ``raw=True`` (the callback receives the
+serialised sample) and publish ``bytes``, encoded and decoded here with ``struct`` and
+``np.frombuffer``.
+
+The layout is what ``rmw_fastrtps`` writes for these types: a 4-byte encapsulation header
+(``CDR_LE``), then every field in order, little endian, each aligned to its size (8-byte
+types to 8) relative to the end of that header; a string is its ``uint32`` length
+including the NUL, the bytes and the NUL; a sequence is its ``uint32`` length and the
+elements (aligned to the element size only when there is at least one). The decoders check
+the encapsulation and the lengths, so a sample of another layout raises ``ValueError``
+rather than being misread. ``tests/ros/test_wire.py`` checks both directions against
+``rclpy.serialization`` for many lengths (every byte but the padding, which rmw leaves
+uninitialised, is the same).
+"""
+
+from __future__ import annotations
+
+import struct
+from functools import lru_cache
+
+import numpy as np
+
+from chpo_ros.conversions import SOURCES, ActionData, ObservationData, TransitionData
+
+CDR_LE = b"\x00\x01\x00\x00"
+_ENCAPSULATION = 4
+_U32 = struct.Struct("<I")
+_HEAD = struct.Struct("<iII")  # stamp.sec, stamp.nanosec, len(frame_id) + 1
+_F32 = np.dtype("<f4")
+_F64 = np.dtype("<f8")
+
+
+def _pad(offset: int, size: int) -> int:
+    return -offset % size
+
+
+def _split_stamp(stamp_ns: int) -> tuple[int, int]:
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return sec, nanosec
+
+
+def _frame_bytes(frame_id: str) -> bytes:
+    return frame_id.encode() + b"\x00"
+
+
+def _read_frame(buf: bytes, name: str) -> tuple[int, str, int]:
+    """``(stamp_ns, frame_id, offset after the string)``; ``offset`` relative to the data."""
+    if len(buf) < _ENCAPSULATION + _HEAD.size or buf[:2] != CDR_LE[:2]:
+        raise ValueError(f"{name}: not a little-endian CDR sample")
+    sec, nanosec, n = _HEAD.unpack_from(buf, _ENCAPSULATION)
+    start = _ENCAPSULATION + _HEAD.size
+    if n < 1 or start + n > len(buf) or buf[start + n - 1] != 0:
+        raise ValueError(f"{name}: bad header.frame_id")
+    frame = buf[start:start + n - 1].decode()
+    return sec * 1_000_000_000 + nanosec, frame, _HEAD.size + n
+
+
+# ---------------------------------------------------------------------------- Observation
+@lru_cache(maxsize=64)
+def _obs_layout(frame_len: int, n_obs: int, n_costs: int) -> tuple[struct.Struct, int,
+                                                                    struct.Struct, int,
+                                                                    struct.Struct]:
+    """Structs of an Observation's parts for these lengths (``frame_len`` with the NUL)."""
+    off = _HEAD.size + frame_len
+    p1 = _pad(off, 8)
+    mid = struct.Struct(f"<{p1}xQII")  # padding, episode_id, step_id, len(obs)
+    off += mid.size
+    pad_obs = _pad(off, 4) if n_obs else 0
+    off += pad_obs + 4 * n_obs
+    p2 = _pad(off, 8)
+    tail1 = struct.Struct(f"<{p2}xdI")  # padding, reward, len(costs)
+    off += tail1.size
+    pad_costs = _pad(off, 8) if n_costs else 0
+    off += pad_costs + 8 * n_costs
+    flags = struct.Struct("<5?")
+    return mid, pad_obs, tail1, pad_costs, flags
+
+
+def encode_observation(data: ObservationData) -> bytes:
+    """:class:`ObservationData` -> the serialised ``chpo_msgs/Observation``."""
+    obs = np.ascontiguousarray(data.obs, dtype=_F32)
+    costs = np.ascontiguousarray(data.costs, dtype=_F64)
+    if obs.ndim != 1 or costs.ndim != 1:
+        raise ValueError("Observation.obs and Observation.costs must be 1-D")
+    frame = _frame_bytes(data.frame_id)
+    n_obs, n_costs = obs.shape[0], costs.shape[0]
+    mid, pad_obs, tail1, pad_costs, flags = _obs_layout(len(frame), n_obs, n_costs)
+    sec, nanosec = _split_stamp(data.stamp_ns)
+    return b"".join((
+        CDR_LE, _HEAD.pack(sec, nanosec, len(frame)), frame,
+        mid.pack(int(data.episode_id), int(data.step_id), n_obs), b"\x00" * pad_obs,
+        obs.tobytes(), tail1.pack(float(data.reward), n_costs), b"\x00" * pad_costs,
+        costs.tobytes(),
+        flags.pack(bool(data.terminated), bool(data.truncated), bool(data.success),
+                   bool(data.fallback_applied), bool(data.action_rejected))))
+
+
+def decode_observation(buf: bytes, *, obs_dim: int | None = None,
+                       num_costs: int | None = None) -> ObservationData:
+    """A serialised ``chpo_msgs/Observation`` -> :class:`ObservationData` (arrays are
+    read-only views of ``buf``); lengths checked if given, as ``parse_observation``."""
+    stamp, frame, off = _read_frame(buf, "Observation")
+    try:
+        off += _pad(off, 8)
+        episode_id, step_id, n_obs = struct.unpack_from("<QII", buf, _ENCAPSULATION + off)
+        off += 16
+        if n_obs:
+            off += _pad(off, 4)
+        obs = np.frombuffer(buf, _F32, n_obs, _ENCAPSULATION + off)
+        off += 4 * n_obs
+        off += _pad(off, 8)
+        reward, n_costs = struct.unpack_from("<dI", buf, _ENCAPSULATION + off)
+        off += 12
+        if n_costs:
+            off += _pad(off, 8)
+        costs = np.frombuffer(buf, _F64, n_costs, _ENCAPSULATION + off)
+        off += 8 * n_costs
+        flags = struct.unpack_from("<5?", buf, _ENCAPSULATION + off)
+    except (struct.error, ValueError) as err:
+        raise ValueError(f"Observation: truncated sample ({err})") from None
+    if obs_dim is not None and n_obs != obs_dim:
+        raise ValueError(f"Observation.obs must have length {obs_dim}, got {n_obs}")
+    if num_costs is not None and n_costs != num_costs:
+        raise ValueError(f"Observation.costs must have length {num_costs}, got {n_costs}")
+    return ObservationData(episode_id, step_id, obs, reward, costs, *flags, stamp, frame)
+
+
+# --------------------------------------------------------------------------- HybridAction
+@lru_cache(maxsize=64)
+def _action_layout(frame_len: int, n_params: int) -> tuple[struct.Struct, int, struct.Struct]:
+    off = _HEAD.size + frame_len
+    p1 = _pad(off, 8)
+    mid = struct.Struct(f"<{p1}xQIiI")  # padding, episode_id, step_id, discrete, len(params)
+    off += mid.size
+    pad_params = _pad(off, 4) if n_params else 0
+    off += pad_params + 4 * n_params
+    p2 = _pad(off, 8)
+    tail = struct.Struct(f"<{p2}xddIB")  # log-probs, policy_version, source
+    return mid, pad_params, tail
+
+
+def encode_action(data: ActionData) -> bytes:
+    """:class:`ActionData` -> the serialised ``chpo_msgs/HybridAction``."""
+    if data.source not in SOURCES:
+        raise ValueError(f"HybridAction.source must be one of {SOURCES}, got {data.source}")
+    params = np.ascontiguousarray(data.params, dtype=_F32)
+    if params.ndim != 1:
+        raise ValueError(f"HybridAction.params must be 1-D, got shape {params.shape}")
+    frame = _frame_bytes(data.frame_id)
+    n_params = params.shape[0]
+    mid, pad_params, tail = _action_layout(len(frame), n_params)
+    sec, nanosec = _split_stamp(data.stamp_ns)
+    return b"".join((
+        CDR_LE, _HEAD.pack(sec, nanosec, len(frame)), frame,
+        mid.pack(int(data.episode_id), int(data.step_id), int(data.discrete), n_params),
+        b"\x00" * pad_params, params.tobytes(),
+        tail.pack(float(data.log_prob_discrete), float(data.log_prob_continuous),
+                  int(data.policy_version), int(data.source))))
+
+
+def decode_action(buf: bytes, *, num_params: int | None = None) -> ActionData:
+    """A serialised ``chpo_msgs/HybridAction`` -> :class:`ActionData` (``params`` a
+    read-only view of ``buf``); the length of ``params`` checked if given."""
+    stamp, frame, off = _read_frame(buf, "HybridAction")
+    try:
+        off += _pad(off, 8)
+        episode_id, step_id, discrete, n_params = struct.unpack_from(
+            "<QIiI", buf, _ENCAPSULATION + off)
+        off += 20
+        if n_params:
+            off += _pad(off, 4)
+        params = np.frombuffer(buf, _F32, n_params, _ENCAPSULATION + off)
+        off += 4 * n_params
+        off += _pad(off, 8)
+        lp_d, lp_c, version, source = struct.unpack_from("<ddIB", buf, _ENCAPSULATION + off)
+    except (struct.error, ValueError) as err:
+        raise ValueError(f"HybridAction: truncated sample ({err})") from None
+    if num_params is not None and n_params != num_params:
+        raise ValueError(f"HybridAction.params must have length {num_params}, got {n_params}")
+    return ActionData(episode_id, step_id, discrete, params, lp_d, lp_c, version, source,
+                      stamp, frame)
+
+
+# ----------------------------------------------------------------------------- Transition
+_SCALARS = {"u64": struct.Struct("<Q"), "u32": _U32, "i32": struct.Struct("<i"),
+            "u8": struct.Struct("<B"), "f64": struct.Struct("<d"), "bool": struct.Struct("<?")}
+_ARRAYS = {"f32[]": _F32, "f64[]": _F64}
+_TRANSITION = (
+    ("sequence", "u64"), ("header", "header"), ("episode_id", "u64"), ("step_id", "u32"),
+    ("obs", "f32[]"), ("discrete", "i32"), ("params", "f32[]"),
+    ("log_prob_discrete", "f64"), ("log_prob_continuous", "f64"), ("policy_version", "u32"),
+    ("source", "u8"), ("reward", "f64"), ("costs", "f64[]"), ("next_obs", "f32[]"),
+    ("terminated", "bool"), ("truncated", "bool"), ("success", "bool"),
+    ("fallback_applied", "bool"), ("action_rejected", "bool"))
+
+
+def encode_transition(data: TransitionData) -> bytes:
+    """:class:`~chpo_ros.conversions.TransitionData` -> the serialised
+    ``chpo_msgs/Transition`` (the recorder publishes and records these bytes)."""
+    parts = [CDR_LE]
+    off = 0
+    for name, kind in _TRANSITION:
+        if kind == "header":
+            sec, nanosec = _split_stamp(data.stamp_ns)
+            frame = _frame_bytes(data.frame_id)
+            pad = _pad(off, 4)
+            parts += [b"\x00" * pad, _HEAD.pack(sec, nanosec, len(frame)), frame]
+            off += pad + _HEAD.size + len(frame)
+        elif kind in _ARRAYS:
+            dtype = _ARRAYS[kind]
+            a = np.ascontiguousarray(getattr(data, name), dtype=dtype)
+            if a.ndim != 1:
+                raise ValueError(f"Transition.{name} must be 1-D, got shape {a.shape}")
+            pad = _pad(off, 4)
+            parts += [b"\x00" * pad, _U32.pack(a.shape[0])]
+            off += pad + 4
+            if a.shape[0]:
+                pad = _pad(off, dtype.itemsize)
+                parts += [b"\x00" * pad, a.tobytes()]
+                off += pad + a.nbytes
+        else:
+            s = _SCALARS[kind]
+            pad = _pad(off, s.size)
+            value = getattr(data, name)
+            value = bool(value) if kind == "bool" else (
+                float(value) if kind == "f64" else int(value))
+            parts += [b"\x00" * pad, s.pack(value)]
+            off += pad + s.size
+    return b"".join(parts)
+
+
+def decode_transition(buf: bytes) -> TransitionData:
+    """A serialised ``chpo_msgs/Transition`` -> :class:`~chpo_ros.conversions.TransitionData`
+    (arrays are read-only views of ``buf``)."""
+    if len(buf) < _ENCAPSULATION or buf[:2] != CDR_LE[:2]:
+        raise ValueError("Transition: not a little-endian CDR sample")
+    values: dict[str, object] = {}
+    off = 0
+    base = _ENCAPSULATION
+    try:
+        for name, kind in _TRANSITION:
+            if kind == "header":
+                off += _pad(off, 4)
+                sec, nanosec, n = _HEAD.unpack_from(buf, base + off)
+                start = base + off + _HEAD.size
+                if n < 1 or start + n > len(buf) or buf[start + n - 1] != 0:
+                    raise ValueError("bad header.frame_id")
+                values["frame_id"] = buf[start:start + n - 1].decode()
+                values["stamp_ns"] = sec * 1_000_000_000 + nanosec
+                off += _HEAD.size + n
+            elif kind in _ARRAYS:
+                dtype = _ARRAYS[kind]
+                off += _pad(off, 4)
+                (n,) = _U32.unpack_from(buf, base + off)
+                off += 4
+                if n:
+                    off += _pad(off, dtype.itemsize)
+                values[name] = np.frombuffer(buf, dtype, n, base + off)
+                off += n * dtype.itemsize
+            else:
+                s = _SCALARS[kind]
+                off += _pad(off, s.size)
+                (values[name],) = s.unpack_from(buf, base + off)
+                off += s.size
+    except (struct.error, ValueError) as err:
+        raise ValueError(f"Transition: truncated sample ({err})") from None
+    return TransitionData(**values)  # type: ignore[arg-type]
