@@ -159,3 +159,16 @@ def test_hppo_lag_through_the_cli(tmp_path):
     assert main(["eval", "--run", str(out), "--episodes", "2", "--json",
                  str(tmp_path / "e.json")]) == 0
     assert json.loads((tmp_path / "e.json").read_text())["algo"] == "hppo-lag"
+
+
+def test_hppo_lag_with_lambda_zero_is_hpo():
+    # With lambda = 0 the penalised advantage is A_r: HPPO-Lag takes HPO's steps exactly
+    # (what the Moving runs at limit 1 show, where the cost stays below the limit).
+    lag = make_algorithm(tiny(lagrange_init=0.0, cost_limits=(1e6,)))
+    hpo = make_algorithm(tiny(algo="hpo", cost_limits=(1e6,)))
+    for _ in range(3):
+        row_lag, row_hpo = lag.train_epoch(), hpo.train_epoch()
+        assert row_lag["lagrange/multiplier"] == 0.0
+        assert row_lag["losses/policy_continuous"] == row_hpo["losses/policy_continuous"]
+    for a, b in zip(lag.model.parameters(), hpo.model.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
