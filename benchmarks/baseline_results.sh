@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
-# The off-policy baselines on Moving (cost limit 1, seed 0, default budgets from
-# chpo_core.config.ALGO_TASK_DEFAULTS), one training at a time with one torch thread, then
-# the held-out evaluation (40 episodes, eval seed 1). Run from the repository root:
+# The off-policy baselines on Moving (cost limit 1, seed 0, default budgets and per-algorithm
+# hyperparameters from chpo_core.config.OFFPOLICY_DEFAULTS / ALGO_TASK_DEFAULTS), one torch
+# thread each, then the held-out evaluation (40 episodes, eval seed 1). Run from the
+# repository root:
 #   bash benchmarks/baseline_results.sh
+# The two trainings are independent (the results in the commit message were produced by
+# running them side by side on the shared 2-core machine).
 set -euo pipefail
 CHPO=${CHPO:-.venv/bin/chpo}
 for algo in paddpg-lag pdqn-rco; do

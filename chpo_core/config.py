@@ -43,16 +43,35 @@ TASK_DEFAULTS: dict[str, dict[str, Any]] = {
                 "rollout_steps": 200},
 }
 
+OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
+    # DI-engine's gym_hybrid Moving configs (dizoo/gym_hybrid/config), where each algorithm has
+    # its own: hybrid DDPG collects 64 steps per 5 updates of batch 32 with Adam 1e-3 for actor
+    # and critic, target_theta 0.005, a 50k replay and epsilon decayed over 1e4 env steps;
+    # P-DQN collects 3200 steps per 500 updates of batch 320 with Adam 3e-4 for both networks,
+    # target_theta 0.001, a 1M replay, epsilon decayed over 1e5 env steps (DI-engine's decay
+    # is exponential, ours linear). Measured here (benchmarks/baseline_results.sh): with the
+    # previous shared settings (0.25 updates/step of batch 128, actor 1e-4, critic 1e-3,
+    # tau 0.005) both critics diverged (PDQN-Rco's greedy Q(s0) 12 on HardMove where no return
+    # exceeds ~2.4), neither learned Moving in 150k steps. Not DI-engine's: PDQN-Rco's batch
+    # 128 (MP-DQN's; 320 costs ~2x per update here) and its linear epsilon over 5e4 steps.
+    "paddpg-lag": {"replay_size": 50_000, "replay_batch_size": 32, "updates_per_step": 5 / 64,
+                   "actor_lr": 1e-3, "critic_lr": 1e-3, "tau": 0.005, "epsilon_steps": 10_000},
+    "pdqn-rco": {"replay_size": 1_000_000, "replay_batch_size": 128,
+                 "updates_per_step": 500 / 3200, "actor_lr": 3e-4, "critic_lr": 3e-4,
+                 "tau": 0.001, "epsilon_steps": 50_000},
+}
+"""The off-policy baselines' own hyperparameters (the config's ``None`` fields), by algorithm."""
+
 ALGO_TASK_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {
-    # Off-policy budgets (one gradient step per 4 env steps is ~6-8x slower per env step than
-    # CHPO here): chosen to finish in about 20 minutes with one torch thread on this 2-core
-    # machine (benchmarks/baseline_results.sh).
+    # Off-policy budgets: chosen to finish in at most ~30 minutes with one torch thread on this
+    # 2-core machine (benchmarks/baseline_results.sh).
     # They collect with 16 envs x 200 steps per epoch on every task (an epoch is only
     # their logging period and the multiplier's update period).
-    **{(algo, task): {"total_steps": steps, "num_envs": 16, "rollout_steps": 200}
-       for algo in ("paddpg-lag", "pdqn-rco")
-       for task, steps in (("moving", 150_000), ("sliding", 150_000), ("hardmove", 100_000),
-                           ("parking", 100_000))},
+    **{(algo, task): {**OFFPOLICY_DEFAULTS[algo], "total_steps": steps, "num_envs": 16,
+                      "rollout_steps": 200}
+       for algo, moving_steps in (("paddpg-lag", 400_000), ("pdqn-rco", 240_000))
+       for task, steps in (("moving", moving_steps), ("sliding", 150_000),
+                           ("hardmove", 100_000), ("parking", 100_000))},
 }
 """Per-(algo, task) defaults that override :data:`TASK_DEFAULTS` (e.g. the off-policy
 baselines' budgets); only fields left ``None`` in the config are filled."""
@@ -143,38 +162,56 @@ class TrainConfig:
     pid_kd: float = 0.01
     """PID Lagrangian: derivative gain (on the rise of the averaged cost)."""
     # -- off-policy baselines (paddpg-lag, pdqn-rco; chpo_core.offpolicy) ------------------------
-    replay_size: int = 100_000
-    """Off-policy: replay buffer capacity in transitions (DI-engine's hybrid DDPG: 50k,
-    its P-DQN: 1M)."""
-    replay_batch_size: int = 128
-    """Off-policy: minibatch size of each gradient step (MP-DQN's P-DQN: 128)."""
+    replay_size: int | None = None
+    """Off-policy: replay buffer capacity in transitions (None: per-algo default,
+    :data:`OFFPOLICY_DEFAULTS`: DI-engine's 50k for PADDPG-Lag, 1M for PDQN-Rco)."""
+    replay_batch_size: int | None = None
+    """Off-policy: minibatch size of each gradient step (None: per-algo default; DI-engine's
+    Moving configs: 32 for hybrid DDPG, 320 for P-DQN)."""
     learning_starts: int = 3200
     """Off-policy: env steps collected before the first gradient step (MP-DQN: 500-1000)."""
-    updates_per_step: float = 0.25
-    """Off-policy: gradient steps per env step (DI-engine's hybrid DDPG on Moving: 5 per 64
-    steps, its P-DQN 10-500 per 3200)."""
-    actor_lr: float = 1e-4
+    updates_per_step: float | None = None
+    """Off-policy: gradient steps per env step (None: per-algo default; DI-engine's Moving
+    configs: hybrid DDPG 5 per 64 collected steps, P-DQN 500 per 3200)."""
+    actor_lr: float | None = None
     """Off-policy: Adam learning rate of PA-DDPG's actor and P-DQN's parameter network
-    (MP-DQN: 1e-4)."""
-    critic_lr: float = 1e-3
-    """Off-policy: Adam learning rate of PA-DDPG's critics and P-DQN's Q network (MP-DQN:
-    1e-3)."""
-    tau: float = 0.005
-    """Off-policy: Polyak factor of the target networks (DI-engine's DDPG: 0.005)."""
+    (None: per-algo default; DI-engine's Moving configs: 1e-3 hybrid DDPG, 3e-4 P-DQN)."""
+    critic_lr: float | None = None
+    """Off-policy: Adam learning rate of PA-DDPG's critics and P-DQN's Q network (None:
+    per-algo default; DI-engine's Moving configs: 1e-3 hybrid DDPG, 3e-4 P-DQN)."""
+    tau: float | None = None
+    """Off-policy: Polyak factor of the target networks (None: per-algo default;
+    DI-engine: 0.005 for DDPG, 0.001 for its P-DQN on Moving)."""
     epsilon_start: float = 1.0
     """Off-policy: initial probability of a uniformly random discrete action (MP-DQN,
     DI-engine: 1)."""
-    epsilon_end: float = 0.05
-    """Off-policy: final epsilon (MP-DQN: 0.01, DI-engine: 0.1)."""
-    epsilon_steps: int = 50_000
-    """Off-policy: env steps over which epsilon and the noise sigma decay linearly (a third
-    of the Moving budget; DI-engine's hybrid DDPG: 1e4, its P-DQN: 1e5, exponential)."""
-    noise_sigma_start: float = 0.2
-    """Off-policy: initial std of the Gaussian noise on the parameters (normalised units)."""
-    noise_sigma_end: float = 0.05
+    epsilon_end: float = 0.1
+    """Off-policy: final epsilon (DI-engine's gym_hybrid configs: 0.1; MP-DQN: 0.01)."""
+    epsilon_steps: int | None = None
+    """Off-policy: env steps over which epsilon and the noise sigma decay linearly (None:
+    per-algo default; DI-engine's hybrid DDPG: 1e4, its P-DQN: 1e5, exponential)."""
+    noise_sigma_start: float = 0.1
+    """Off-policy: initial std of the Gaussian noise on the parameters (normalised units;
+    DI-engine's hybrid DDPG and P-DQN: 0.1, constant)."""
+    noise_sigma_end: float = 0.1
     """Off-policy: final noise std (DI-engine's hybrid DDPG and P-DQN: 0.1, constant)."""
     offpolicy_max_grad_norm: float = 10.0
     """Off-policy: gradient-norm clip of every network (MP-DQN: 10)."""
+    pdqn_double_q: bool = True
+    """PDQN-Rco: double-Q target (van Hasselt et al. 2016): the argmax over ``k'`` from the
+    online networks, its value from the target networks (False: the target's max, as
+    Xiong et al.). On by default against the measured overestimation (ALGO_TASK_DEFAULTS)."""
+    paddpg_twin_critic: bool = False
+    """PADDPG-Lag: clipped double-Q (Fujimoto et al. 2018, TD3): two reward critics, the TD
+    target from the minimum of their targets; the actor follows the first."""
+    pdqn_multipass: bool = True
+    """PDQN-Rco: MP-DQN's multi-pass Q (Bester et al. 2019): ``Q(s, k, .)`` sees only the
+    parameters the task's ``param_mask[k]`` marks (one pass per ``k``, the others zeroed;
+    False: all ``P``, the original P-DQN, whose parameter network can then exploit the Q
+    network's dependence on parameters that ``k`` ignores)."""
+    huber_loss: bool = False
+    """Off-policy: Huber (smooth-L1, delta 1) instead of MSE for the critics' TD regression
+    (DQN's loss; DI-engine's P-DQN uses MSE)."""
     rco_lagrange_lr: float = 0.01
     """PDQN-Rco: Adam learning rate of the RCPO multiplier, once per epoch (slower than
     lagrange_lr = OmniSafe's 0.035: RCPO raises lambda on a slower timescale)."""
@@ -227,16 +264,16 @@ class TrainConfig:
         if not (self.lagrange_lr > 0 and math.isfinite(self.lagrange_lr)):
             raise ValueError(f"lagrange_lr must be finite and > 0, got {self.lagrange_lr}")
         for name in ("replay_size", "replay_batch_size", "epsilon_steps"):
-            if getattr(self, name) < 1:
+            if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.learning_starts < 0:
             raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts}")
         for name in ("updates_per_step", "actor_lr", "critic_lr", "offpolicy_max_grad_norm",
                      "rco_lagrange_lr"):
             value = getattr(self, name)
-            if not (value > 0 and math.isfinite(value)):
+            if value is not None and not (value > 0 and math.isfinite(value)):
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
-        if not 0 < self.tau <= 1:
+        if self.tau is not None and not 0 < self.tau <= 1:
             raise ValueError(f"tau must be in (0, 1], got {self.tau}")
         for name in ("epsilon_start", "epsilon_end"):
             if not 0 <= getattr(self, name) <= 1:

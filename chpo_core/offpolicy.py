@@ -8,7 +8,11 @@
   0 to 0.5, so a bounds-scaled speed hardly varies (measured: neither method learned with it);
 * :func:`invert_gradients`: Hausknecht & Stone's (2016) inverting gradients for bounded
   outputs;
-* :func:`linear_schedule`, :func:`polyak_update`;
+* :func:`linear_schedule`, :func:`polyak_update`, :func:`td_loss` (MSE or Huber);
+* :class:`OffPolicyHyper`: the per-algorithm settings (replay size and batch, update rate,
+  learning rates, tau, exploration decay) of :data:`chpo_core.config.OFFPOLICY_DEFAULTS`
+  (DI-engine's Moving configs, which differ between its hybrid DDPG and its P-DQN) where
+  the config leaves them ``None``;
 * :class:`OffPolicyAlgorithm`: the epoch loop around an algorithm's ``explore`` and
   ``update`` (vectorised env, replay buffer, update schedule, the once-per-epoch Lagrange
   multiplier update, the ``progress.csv`` row, resumable checkpoints).
@@ -36,6 +40,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from chpo_core.config import TrainConfig
@@ -46,7 +51,8 @@ from chpo_core.replay import ReplayBatch, ReplayBuffer
 from chpo_core.tasks import HybridTask, HybridVectorEnv, make_task
 
 __all__ = ["HIDDEN_SIZES", "HybridAction", "ObsNormalizer", "OffPolicyAlgorithm",
-           "invert_gradients", "linear_schedule", "mlp", "perturb", "polyak_update"]
+           "OffPolicyHyper", "invert_gradients", "linear_schedule", "mlp", "perturb",
+           "polyak_update", "td_loss"]
 
 
 class HybridAction(NamedTuple):
@@ -100,6 +106,11 @@ def perturb(k: torch.Tensor, p: torch.Tensor, num_discrete: int, epsilon: float,
     return k, p
 
 
+def td_loss(q: torch.Tensor, target: torch.Tensor, huber: bool = False) -> torch.Tensor:
+    """The critics' regression loss: MSE, or Huber (smooth-L1, delta 1) if ``huber``."""
+    return F.smooth_l1_loss(q, target) if huber else F.mse_loss(q, target)
+
+
 def linear_schedule(start: float, end: float, steps: int, t: int) -> float:
     """``start`` at ``t = 0``, linearly to ``end`` at ``t = steps``, then ``end``."""
     if steps <= 0 or t >= steps:
@@ -144,6 +155,32 @@ def load_env_state(env: HybridVectorEnv[Any], state: dict[str, Any]) -> np.ndarr
 
 
 # -- the epoch loop ------------------------------------------------------------------------------
+class OffPolicyHyper(NamedTuple):
+    """The per-algorithm off-policy settings of a resolved config (``None`` there means the
+    algorithm's default, :data:`chpo_core.config.OFFPOLICY_DEFAULTS`), as plain numbers."""
+
+    replay_size: int
+    replay_batch_size: int
+    updates_per_step: float
+    actor_lr: float
+    critic_lr: float
+    tau: float
+    epsilon_steps: int
+
+    @classmethod
+    def from_config(cls, cfg: TrainConfig) -> OffPolicyHyper:
+        from chpo_core.config import OFFPOLICY_DEFAULTS
+
+        defaults = OFFPOLICY_DEFAULTS.get(cfg.algo, {})
+        values: dict[str, Any] = {}
+        for name in cls._fields:
+            value = getattr(cfg, name)
+            values[name] = defaults.get(name) if value is None else value
+            if values[name] is None:
+                raise ValueError(f"{name} is not set and {cfg.algo!r} has no default for it")
+        return cls(**values)
+
+
 class OffPolicyAlgorithm:
     """Shared epoch loop; a subclass builds its networks and defines :meth:`explore`,
     :meth:`update`, :meth:`networks` and :meth:`optimizers` (see the module docstring)."""
@@ -156,6 +193,8 @@ class OffPolicyAlgorithm:
         from chpo_core.algos.chpo import TRAIN_SEED_STRIDE
 
         self.config = cfg = config.resolved()
+        assert cfg.num_envs is not None and cfg.rollout_steps is not None  # resolved
+        self.hyper = OffPolicyHyper.from_config(cfg)
         torch.set_num_threads(cfg.torch_threads)
         torch.manual_seed(cfg.seed)
         self.task: HybridTask[Any] = make_task(cfg.task, **cfg.task_kwargs())
@@ -178,7 +217,7 @@ class OffPolicyAlgorithm:
         self.update_credit = 0.0
         self.recent_returns: deque[float] = deque(maxlen=100)
         self.build()  # networks and optimisers (subclass)
-        self.replay = ReplayBuffer(cfg.replay_size, spec.obs_dim, self.action_dim,
+        self.replay = ReplayBuffer(self.hyper.replay_size, spec.obs_dim, self.action_dim,
                                    spec.num_costs)
 
     # -- subclass hooks ----------------------------------------------------------------------------
@@ -208,12 +247,13 @@ class OffPolicyAlgorithm:
     # -- exploration schedule ----------------------------------------------------------------------
     def epsilon(self) -> float:
         cfg = self.config
-        return linear_schedule(cfg.epsilon_start, cfg.epsilon_end, cfg.epsilon_steps,
+        return linear_schedule(cfg.epsilon_start, cfg.epsilon_end, self.hyper.epsilon_steps,
                                self.global_step)
 
     def noise_sigma(self) -> float:
         cfg = self.config
-        return linear_schedule(cfg.noise_sigma_start, cfg.noise_sigma_end, cfg.epsilon_steps,
+        return linear_schedule(cfg.noise_sigma_start, cfg.noise_sigma_end,
+                               self.hyper.epsilon_steps,
                                self.global_step)
 
     # -- one epoch ---------------------------------------------------------------------------------
@@ -222,6 +262,7 @@ class OffPolicyAlgorithm:
         from chpo_core.algos.chpo import EpisodeTally
 
         cfg = self.config
+        assert cfg.num_envs is not None and cfg.rollout_steps is not None  # resolved
         started = time.perf_counter()
         update_seconds = 0.0
         self.cost_estimator.start_epoch()
@@ -244,11 +285,12 @@ class OffPolicyAlgorithm:
             self.global_step += cfg.num_envs
             if self.global_step < cfg.learning_starts:
                 continue
-            self.update_credit += cfg.num_envs * cfg.updates_per_step
+            self.update_credit += cfg.num_envs * self.hyper.updates_per_step
             t0 = time.perf_counter()
             while self.update_credit >= 1.0:
                 self.update_credit -= 1.0
-                losses = self.update(self.replay.sample(cfg.replay_batch_size, self.replay_rng))
+                batch = self.replay.sample(self.hyper.replay_batch_size, self.replay_rng)
+                losses = self.update(batch)
                 self.updates += 1
                 for key, value in losses.items():
                     sums[key] = sums.get(key, 0.0) + value

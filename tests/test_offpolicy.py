@@ -22,12 +22,17 @@ from chpo_core.replay import ReplayBuffer
 from chpo_core.training import TIME_COLUMNS, train
 
 OFF_POLICY = ("paddpg-lag", "pdqn-rco")
+# Every algorithm once with its defaults and once with its options flipped.
+VARIANTS = [("paddpg-lag", {}), ("paddpg-lag", {"paddpg_twin_critic": True, "huber_loss": True}),
+            ("pdqn-rco", {}),
+            ("pdqn-rco", {"pdqn_multipass": False, "pdqn_double_q": False, "huber_loss": True})]
 
 
 def tiny(algo: str, task: str = "moving", **overrides) -> TrainConfig:
     kwargs: dict = {"task": task, "algo": algo, "num_envs": 2, "rollout_steps": 16,
                     "total_steps": 64, "learning_starts": 16, "replay_batch_size": 16,
-                    "replay_size": 50, "epsilon_steps": 48, "torch_threads": 1,
+                    "replay_size": 50, "epsilon_steps": 48, "updates_per_step": 0.25,
+                    "torch_threads": 1,
                     "eval_episodes": 2, "checkpoint_every": 2}
     kwargs.update(overrides)
     return TrainConfig(**kwargs)
@@ -79,9 +84,10 @@ def test_tiny_run_every_task(tmp_path, algo, task):
 
 
 # -- checkpoints -----------------------------------------------------------------------------------
-@pytest.mark.parametrize("algo", OFF_POLICY)
-def test_saved_actor_acts_identically(tmp_path, algo):
-    train(tiny(algo), tmp_path, progress=False, tensorboard=False, evaluate_at_end=False)
+@pytest.mark.parametrize(("algo", "options"), VARIANTS)
+def test_saved_actor_acts_identically(tmp_path, algo, options):
+    train(tiny(algo, **options), tmp_path, progress=False, tensorboard=False,
+          evaluate_at_end=False)
     state = load_checkpoint(tmp_path / "checkpoint.pt")
     algo_obj = make_algorithm(TrainConfig.from_dict(state["config"]))
     algo_obj.load_state_dict(state)
@@ -101,9 +107,10 @@ def test_saved_actor_acts_identically(tmp_path, algo):
     assert json.loads((tmp_path / "held.json").read_text())["algo"] == algo
 
 
-@pytest.mark.parametrize("algo", OFF_POLICY)
-def test_resume_equals_uninterrupted_run(tmp_path, algo):
-    config = tiny(algo, "hardmove", total_steps=192, rollout_steps=16, seed=3)  # 6 epochs
+@pytest.mark.parametrize(("algo", "options"), VARIANTS)
+def test_resume_equals_uninterrupted_run(tmp_path, algo, options):
+    config = tiny(algo, "hardmove", total_steps=192, rollout_steps=16, seed=3,  # 6 epochs
+                  **options)
     train(config, tmp_path / "full", progress=False, tensorboard=False)
     train(config, tmp_path / "cut", progress=False, tensorboard=False, max_epochs=4,
           evaluate_at_end=False)
@@ -298,3 +305,45 @@ def test_exploration_follows_the_schedule(algo):
     assert algo_obj.noise_sigma() == pytest.approx(
         0.5 * (config.noise_sigma_start + config.noise_sigma_end))
     assert dataclasses.asdict(config)["epsilon_steps"] == 100
+
+
+def test_pdqn_multipass_q_sees_only_the_parameters_of_its_action():
+    algo_obj = make_algorithm(tiny("pdqn-rco", pdqn_multipass=True))
+    model, mask = algo_obj.model, algo_obj.task.spec.param_mask  # Moving: k0 a, k1 omega
+    obs = torch.as_tensor(np.random.default_rng(0).normal(size=(8, algo_obj.task.spec.obs_dim)),
+                          dtype=torch.float32)
+    x = torch.rand(8, 2) * 2 - 1
+    q = model.q_values(obs, x)
+    for j in range(2):
+        moved = x.clone()
+        moved[:, j] = -moved[:, j]
+        changed = (model.q_values(obs, moved) - q).abs().amax(dim=0) > 0
+        assert changed.tolist() == mask[:, j].tolist()
+
+
+def test_pdqn_double_q_target_takes_the_online_argmax_and_the_target_value():
+    algo_obj = make_algorithm(tiny("pdqn-rco", pdqn_double_q=True, pdqn_multipass=False,
+                                   gamma=0.5))
+    spec = algo_obj.task.spec
+    with torch.no_grad():  # make the target differ from the online networks
+        for p in algo_obj.model_target.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    algo_obj.q_optimizer = torch.optim.SGD(algo_obj.model.q_net.parameters(), lr=0.0)
+    algo_obj.param_optimizer = torch.optim.SGD(algo_obj.model.param_net.parameters(), lr=0.0)
+    rng = np.random.default_rng(1)
+    n = 6
+    obs = rng.normal(size=(n, spec.obs_dim)).astype(np.float32)
+    next_obs = rng.normal(size=(n, spec.obs_dim)).astype(np.float32)
+    buffer = ReplayBuffer(n, spec.obs_dim, algo_obj.action_dim, spec.num_costs)
+    buffer.add(obs, np.zeros(n, dtype=np.int64), np.zeros((n, 2), np.float32),
+               np.ones(n), np.zeros((n, 1)), next_obs, np.zeros(n))
+    batch = buffer.sample(n, np.random.default_rng(0))
+    with torch.no_grad():
+        k_online = algo_obj.model.greedy(batch.next_obs)[0]
+        x_target = algo_obj.model_target.params(batch.next_obs).clamp(-1, 1)
+        value = algo_obj.model_target.q_values(batch.next_obs, x_target)
+        expected = batch.reward + 0.5 * value.gather(1, k_online[:, None]).squeeze(1)
+        q = algo_obj.model.q_values(batch.obs, batch.action).gather(1, batch.k[:, None])
+    loss = algo_obj.update(batch)["losses/value_reward"]
+    assert loss == pytest.approx(torch.nn.functional.mse_loss(q.squeeze(1), expected).item(),
+                                 rel=1e-5)

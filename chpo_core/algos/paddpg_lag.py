@@ -9,7 +9,10 @@ argmax of the scores, with all ``P`` parameters passed to the task (it uses thos
 One gradient step (:meth:`PADDPGLag.update`, on a replay minibatch):
 
 1. Critics: ``y_r = r + gamma (1 - terminated) Q_r'(s', mu'(s'))`` and the same for every
-   cost with ``c``; MSE regression (Hausknecht & Stone use MSE), target networks ``'``.
+   cost with ``c``; MSE regression (Hausknecht & Stone use MSE; ``huber_loss``: Huber),
+   target networks ``'``. Option ``paddpg_twin_critic`` (off by default, as DI-engine's
+   hybrid DDPG): TD3's clipped double-Q, a second reward critic and ``y_r`` from the
+   minimum of the two target critics.
 2. Actor: the objective ``J = (Q_r - lambda . Q_c) / (1 + sum lambda)`` at ``a = mu(s)``,
    i.e. the loss ``(-Q_r + lambda . Q_c) / (1 + sum lambda)`` (:func:`actor_loss`; the
    division keeps the step size comparable across lambda, as HPPO-Lag's advantage mix).
@@ -42,7 +45,6 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from chpo_core.offpolicy import (
@@ -54,6 +56,7 @@ from chpo_core.offpolicy import (
     mlp,
     perturb,
     polyak_update,
+    td_loss,
 )
 from chpo_core.replay import ReplayBatch
 
@@ -143,13 +146,19 @@ class PADDPGLag(OffPolicyAlgorithm):
                                  explore_sigma=cfg.noise_sigma_end)
         self.critic_reward = Critic(low, high, self.action_dim, 1)
         self.critic_costs = Critic(low, high, self.action_dim, spec.num_costs)
+        # Clipped double-Q (paddpg_twin_critic): a second reward critic, its own initialisation.
+        self.critic_reward2 = (Critic(low, high, self.action_dim, 1)
+                               if cfg.paddpg_twin_critic else None)
         self.model_target = copy.deepcopy(self.model)
         self.critic_reward_target = copy.deepcopy(self.critic_reward)
         self.critic_costs_target = copy.deepcopy(self.critic_costs)
-        self.actor_optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.actor_lr)
-        self.critic_optimizer = torch.optim.Adam(
-            [*self.critic_reward.parameters(), *self.critic_costs.parameters()],
-            lr=cfg.critic_lr)
+        self.critic_reward2_target = copy.deepcopy(self.critic_reward2)
+        self.actor_optimizer = torch.optim.Adam(self.model.parameters(),
+                                                lr=self.hyper.actor_lr)
+        critic_params = [*self.critic_reward.parameters(), *self.critic_costs.parameters()]
+        if self.critic_reward2 is not None:
+            critic_params += list(self.critic_reward2.parameters())
+        self.critic_optimizer = torch.optim.Adam(critic_params, lr=self.hyper.critic_lr)
 
     # -- acting ------------------------------------------------------------------------------------
     def explore(self, obs: np.ndarray, epsilon: float, sigma: float
@@ -173,17 +182,27 @@ class PADDPGLag(OffPolicyAlgorithm):
         with torch.no_grad():
             next_action = self.model_target(batch.next_obs).clamp(-1.0, 1.0)
             next_q_r = self.critic_reward_target(batch.next_obs, next_action).squeeze(-1)
+            if self.critic_reward2_target is not None:
+                next_q_r = torch.minimum(
+                    next_q_r, self.critic_reward2_target(batch.next_obs, next_action).squeeze(-1))
             next_q_c = self.critic_costs_target(batch.next_obs, next_action)
             y_r = td_target(batch.reward, next_q_r, batch.terminated, cfg.gamma)
             y_c = td_target(batch.cost, next_q_c, batch.terminated[:, None], cfg.gamma)
         q_r = self.critic_reward(batch.obs, batch.action).squeeze(-1)
         q_c = self.critic_costs(batch.obs, batch.action)
-        loss_reward_critic = F.mse_loss(q_r, y_r)
-        loss_cost_critic = F.mse_loss(q_c, y_c) * q_c.shape[1]
+        loss_reward_critic = td_loss(q_r, y_r, cfg.huber_loss)
+        loss_cost_critic = td_loss(q_c, y_c, cfg.huber_loss) * q_c.shape[1]
+        loss = loss_reward_critic + loss_cost_critic
+        if self.critic_reward2 is not None:
+            loss = loss + td_loss(self.critic_reward2(batch.obs, batch.action).squeeze(-1), y_r,
+                                  cfg.huber_loss)
         self.critic_optimizer.zero_grad(set_to_none=True)
-        (loss_reward_critic + loss_cost_critic).backward()
+        loss.backward()
         nn.utils.clip_grad_norm_(self.critic_reward.parameters(), cfg.offpolicy_max_grad_norm)
         nn.utils.clip_grad_norm_(self.critic_costs.parameters(), cfg.offpolicy_max_grad_norm)
+        if self.critic_reward2 is not None:
+            nn.utils.clip_grad_norm_(self.critic_reward2.parameters(),
+                                     cfg.offpolicy_max_grad_norm)
         self.critic_optimizer.step()
         # 2. Actor, through inverting gradients on its bounded outputs.
         action = self.model(batch.obs)
@@ -196,9 +215,11 @@ class PADDPGLag(OffPolicyAlgorithm):
         nn.utils.clip_grad_norm_(self.model.parameters(), cfg.offpolicy_max_grad_norm)
         self.actor_optimizer.step()
         # 3. Targets.
-        polyak_update(self.model_target, self.model, cfg.tau)
-        polyak_update(self.critic_reward_target, self.critic_reward, cfg.tau)
-        polyak_update(self.critic_costs_target, self.critic_costs, cfg.tau)
+        polyak_update(self.model_target, self.model, self.hyper.tau)
+        polyak_update(self.critic_reward_target, self.critic_reward, self.hyper.tau)
+        polyak_update(self.critic_costs_target, self.critic_costs, self.hyper.tau)
+        if self.critic_reward2 is not None and self.critic_reward2_target is not None:
+            polyak_update(self.critic_reward2_target, self.critic_reward2, self.hyper.tau)
         return {"losses/actor": loss_actor.item(),
                 "losses/value_reward": loss_reward_critic.item(),
                 "losses/value_cost": loss_cost_critic.item(),
@@ -224,10 +245,15 @@ class PADDPGLag(OffPolicyAlgorithm):
         return self.model.architecture()
 
     def networks(self) -> dict[str, nn.Module]:
-        return {"actor": self.model, "critic_reward": self.critic_reward,
-                "critic_costs": self.critic_costs, "actor_target": self.model_target,
-                "critic_reward_target": self.critic_reward_target,
-                "critic_costs_target": self.critic_costs_target}
+        nets: dict[str, nn.Module] = {
+            "actor": self.model, "critic_reward": self.critic_reward,
+            "critic_costs": self.critic_costs, "actor_target": self.model_target,
+            "critic_reward_target": self.critic_reward_target,
+            "critic_costs_target": self.critic_costs_target}
+        if self.critic_reward2 is not None and self.critic_reward2_target is not None:
+            nets["critic_reward2"] = self.critic_reward2
+            nets["critic_reward2_target"] = self.critic_reward2_target
+        return nets
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor": self.actor_optimizer, "critic": self.critic_optimizer}

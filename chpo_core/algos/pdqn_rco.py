@@ -6,10 +6,14 @@ A parameter network ``x(s) in [-1, 1]^P`` proposes the parameters and a Q networ
 
 The hybrid choices:
 
-* **All parameters go to Q** (the original P-DQN): ``Q(s, ., x)`` is one network on
-  ``[s, x]`` with ``K`` outputs. MP-DQN's multi-pass masking (one pass per ``k`` with only
-  ``x_k`` non-zero) is not used: on these tasks the ``P`` parameters are one shared vector
-  (``param_mask[k]`` marks the ones ``k`` uses), not ``K`` disjoint blocks.
+* **Multi-pass Q** (MP-DQN, Bester et al. 2019; ``pdqn_multipass``, the default):
+  ``Q(s, ., x)`` is one network on ``[s, x]`` with ``K`` outputs, evaluated once per ``k``
+  with ``x * param_mask[k]`` (the parameters ``k`` uses; on these tasks the ``P`` parameters
+  are one shared vector that ``param_mask`` marks, not ``K`` disjoint blocks), keeping
+  output ``k``. With ``pdqn_multipass=False`` all parameters go to every ``Q(s, k, .)``
+  (the original P-DQN): the parameter network then also climbs the Q network's spurious
+  dependence of, e.g., Moving's brake on the turn angle (measured: the critic's value ran
+  away with the original form and these defaults' predecessors).
 * **The parameter network maximises the sum over k** of ``Q(s, k, x(s))`` (Xiong et al.'s
   loss, MP-DQN's default and DI-engine's), with the Q network's weights held fixed in that
   step; ``x`` is bounded by inverting gradients (:func:`~chpo_core.offpolicy.invert_gradients`,
@@ -18,9 +22,11 @@ The hybrid choices:
 One gradient step (:meth:`PDQNRco.update`):
 
 1. Q: the TD target uses RCPO's penalised reward, :func:`rcpo_target`:
-   ``y = r - lambda . c + gamma (1 - terminated) max_k' Q'(s', k', x'(s'))`` (target
-   networks ``'``; ``x'`` clipped to ``[-1, 1]``); MSE on ``Q(s, k, x)`` of the stored ``k``
-   and executed parameters ``x``.
+   ``y = r - lambda . c + gamma (1 - terminated) Q'(s', k*, x'(s'))`` (target networks
+   ``'``; ``x'`` clipped to ``[-1, 1]``) with the double-Q choice ``k* = argmax_k' Q(s', k',
+   x(s'))`` of the online networks (``pdqn_double_q``, the default; off: ``max_k' Q'``);
+   MSE (``huber_loss``: Huber) on ``Q(s, k, x)`` of the stored ``k`` and executed
+   parameters ``x``.
 2. Parameter network: ascend ``mean_s sum_k Q(s, k, x(s))`` through inverting gradients.
 3. Polyak averaging of both target networks with ``tau``.
 
@@ -47,7 +53,6 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from chpo_core.offpolicy import (
@@ -59,6 +64,7 @@ from chpo_core.offpolicy import (
     mlp,
     perturb,
     polyak_update,
+    td_loss,
 )
 from chpo_core.replay import ReplayBatch
 
@@ -69,12 +75,15 @@ class PDQNActor(nn.Module):
 
     def __init__(self, obs_low: np.ndarray, obs_high: np.ndarray, num_discrete: int,
                  num_params: int, hidden: tuple[int, ...] = HIDDEN_SIZES,
-                 explore_epsilon: float = 0.0, explore_sigma: float = 0.0):
+                 explore_epsilon: float = 0.0, explore_sigma: float = 0.0,
+                 param_mask: np.ndarray | None = None):
         super().__init__()
         self.num_discrete, self.num_params = num_discrete, num_params
         self.obs_low, self.obs_high = np.asarray(obs_low), np.asarray(obs_high)
         self.hidden = tuple(hidden)
         self.explore_epsilon, self.explore_sigma = explore_epsilon, explore_sigma
+        self.param_mask = None if param_mask is None else np.asarray(param_mask, dtype=bool)
+        """``(K, P)`` (``pdqn_multipass``): ``Q(s, k, .)`` sees only the parameters ``k`` uses."""
         self.normalizer = ObsNormalizer(len(obs_low))
         obs_dim = len(obs_low)
         self.param_net = mlp(obs_dim, hidden, num_params, out_gain=0.01)
@@ -85,8 +94,19 @@ class PDQNActor(nn.Module):
         return self.param_net(self.normalizer(obs))
 
     def q_values(self, obs: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        """``Q(s, k, x)`` for every ``k``: ``(B, K)``."""
-        return self.q_net(torch.cat([self.normalizer(obs), x], dim=-1))
+        """``Q(s, k, x)`` for every ``k``: ``(B, K)``.
+
+        With a ``param_mask`` (MP-DQN's multi-pass, Bester et al. 2019): pass ``k`` feeds
+        ``x * param_mask[k]`` and keeps output ``k``, so ``Q(s, k, .)`` depends only on the
+        parameters ``k`` uses (no false gradients from the others)."""
+        z = self.normalizer(obs)
+        if self.param_mask is None:
+            return self.q_net(torch.cat([z, x], dim=-1))
+        b, k = len(z), self.num_discrete
+        mask = torch.as_tensor(self.param_mask, dtype=x.dtype)
+        xs = (x[:, None, :] * mask[None]).reshape(b * k, -1)
+        out = self.q_net(torch.cat([z.repeat_interleave(k, dim=0), xs], dim=-1))
+        return out.reshape(b, k, k).diagonal(dim1=1, dim2=2)
 
     @torch.no_grad()
     def greedy(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -107,13 +127,16 @@ class PDQNActor(nn.Module):
         return {"obs_low": self.obs_low.tolist(), "obs_high": self.obs_high.tolist(),
                 "num_discrete": self.num_discrete, "num_params": self.num_params,
                 "hidden": list(self.hidden), "explore_epsilon": self.explore_epsilon,
-                "explore_sigma": self.explore_sigma}
+                "explore_sigma": self.explore_sigma,
+                "param_mask": None if self.param_mask is None else self.param_mask.tolist()}
 
     @classmethod
     def from_architecture(cls, arch: dict[str, Any]) -> PDQNActor:
+        mask = arch.get("param_mask")
         return cls(np.asarray(arch["obs_low"]), np.asarray(arch["obs_high"]),
                    arch["num_discrete"], arch["num_params"], tuple(arch["hidden"]),
-                   arch["explore_epsilon"], arch["explore_sigma"])
+                   arch["explore_epsilon"], arch["explore_sigma"],
+                   None if mask is None else np.asarray(mask, dtype=bool))
 
 
 # -- losses (pure) ---------------------------------------------------------------------------------
@@ -140,11 +163,13 @@ class PDQNRco(OffPolicyAlgorithm):
         self.action_dim = spec.num_params
         self.model = PDQNActor(spec.obs_low, spec.obs_high, spec.num_discrete, spec.num_params,
                                explore_epsilon=cfg.epsilon_end,
-                               explore_sigma=cfg.noise_sigma_end)
+                               explore_sigma=cfg.noise_sigma_end,
+                               param_mask=spec.param_mask if cfg.pdqn_multipass else None)
         self.model_target = copy.deepcopy(self.model)
-        self.q_optimizer = torch.optim.Adam(self.model.q_net.parameters(), lr=cfg.critic_lr)
+        self.q_optimizer = torch.optim.Adam(self.model.q_net.parameters(),
+                                            lr=self.hyper.critic_lr)
         self.param_optimizer = torch.optim.Adam(self.model.param_net.parameters(),
-                                                lr=cfg.actor_lr)
+                                                lr=self.hyper.actor_lr)
 
     def multiplier_config(self) -> Any:
         # RCPO's multiplier has its own (slow) learning rate.
@@ -170,11 +195,16 @@ class PDQNRco(OffPolicyAlgorithm):
         with torch.no_grad():
             target = self.model_target
             next_x = target.params(batch.next_obs).clamp(-1.0, 1.0)
-            next_q_max = target.q_values(batch.next_obs, next_x).max(dim=1).values
+            next_q = target.q_values(batch.next_obs, next_x)
+            if cfg.pdqn_double_q:  # the argmax from the online networks, its value from the target
+                next_k = model.greedy(batch.next_obs)[0]
+                next_q_max = next_q.gather(1, next_k[:, None]).squeeze(1)
+            else:
+                next_q_max = next_q.max(dim=1).values
             y = rcpo_target(batch.reward, batch.cost, lam, next_q_max, batch.terminated,
                             cfg.gamma)
         q = model.q_values(batch.obs, batch.action).gather(1, batch.k[:, None]).squeeze(1)
-        loss_q = F.mse_loss(q, y)
+        loss_q = td_loss(q, y, cfg.huber_loss)
         self.q_optimizer.zero_grad(set_to_none=True)
         loss_q.backward()
         nn.utils.clip_grad_norm_(model.q_net.parameters(), cfg.offpolicy_max_grad_norm)
@@ -189,7 +219,7 @@ class PDQNRco(OffPolicyAlgorithm):
         nn.utils.clip_grad_norm_(model.param_net.parameters(), cfg.offpolicy_max_grad_norm)
         self.param_optimizer.step()
         # 3. Targets.
-        polyak_update(self.model_target, model, cfg.tau)
+        polyak_update(self.model_target, model, self.hyper.tau)
         return {"losses/value_reward": loss_q.item(),
                 "losses/param_objective": objective.item(),
                 "losses/q_mean": q.mean().item(),
