@@ -237,31 +237,63 @@ def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[
     for m in STATS_LINE.finditer(out):
         per_env.setdefault(m["node"], []).append(
             {k: float(m[k]) for k in ("t", "steps", "p50", "p99", "max", "n")})
-    if len(per_env) != num_envs or any(len(v) < 2 for v in per_env.values()):
-        raise RuntimeError(f"too few statistics lines (exit {proc.returncode}):\n"
-                           f"{out[-4000:]}")
+    # Every env steps at the same rate (lockstep, one batch per step), so the envs with two
+    # statistics lines in the run are enough (under heavy load an EventsExecutor timer of a
+    # sim was seen to stop firing after a double firing, so a sim may miss its second line).
+    def window_of(lines: list[dict[str, float]]) -> list[dict[str, float]]:
+        """The last line and the last one at least half a window before it."""
+        b = lines[-1]
+        earlier = [a for a in lines if a["t"] <= b["t"] - 0.5 * window and a["steps"] < b["steps"]]
+        return [earlier[-1], b] if earlier else []
+
+    full = {node: w for node, v in per_env.items() if (w := window_of(v))}
+    if not full:
+        log = tmp / "launch.log"
+        log.write_text(out)
+        raise RuntimeError(f"too few statistics lines (exit {proc.returncode}; whole output in "
+                           f"{log}):\n{out[-4000:]}")
+    rates, p50, p99 = [], [], []
+    for lines in full.values():
+        a, b = lines[-2], lines[-1]
+        rates.append((b["steps"] - a["steps"]) / (b["t"] - a["t"]))
+        p50.append(b["p50"])
+        p99.append(b["p99"])
     # CPU per env step of each process over the measured window (the samples nearest to the
     # window's two statistics lines; /proc times are robust to other load on the machine)
-    first = next(iter(per_env.values()))
+    first = next(iter(full.values()))
     t_a, t_b = first[-2]["t"], first[-1]["t"]
     s_a = min(samples, key=lambda x: abs(x[0] - t_a))
     s_b = min(samples, key=lambda x: abs(x[0] - t_b))
-    steps = sum(v[-1]["steps"] - v[-2]["steps"] for v in per_env.values())
+    steps = (first[-1]["steps"] - first[-2]["steps"]) * num_envs
     steps *= (s_b[0] - s_a[0]) / (t_b - t_a)  # the samples' interval, not the lines'
     cpu_ms: dict[str, float] = {}
     for label in s_b[1]:
         if label in s_a[1]:
             cpu_ms[label] = round(1e3 * (s_b[1][label] - s_a[1][label]) / steps, 4)
-    rates, p50, p99 = [], [], []
-    for lines in per_env.values():
-        a, b = lines[-2], lines[-1]
-        rates.append((b["steps"] - a["steps"]) / (b["t"] - a["t"]))
-        p50.append(b["p50"])
-        p99.append(b["p99"])
-    return {"envs": num_envs, "steps_per_s": sum(rates), "steps_per_s_per_env": min(rates),
+    return {"envs": num_envs, "envs_measured": len(full),
+            "steps_per_s": sum(rates) / len(rates) * num_envs,
+            "steps_per_s_per_env": min(rates),
             "p50_ms": max(p50), "p99_ms": max(p99), "bag": bag, "executor": executor,
             "window_s": window, "composed": composed, "cpu_ms_per_step": cpu_ms,
             "cpu_ms_per_step_total": round(sum(cpu_ms.values()), 4)}
+
+
+def graph_run_retried(num_envs: int, window: float, executor: str, bag: bool,
+                      env: dict[str, str], composed: bool = False, attempts: int = 3
+                      ) -> dict[str, Any]:
+    """:func:`graph_run`, again when no sim logged two statistics lines (under heavy load
+    the EventsExecutor timers of a sim were seen to stop firing: docs/ros.md)."""
+    for attempt in range(1, attempts + 1):
+        try:
+            result = graph_run(num_envs, window, executor, bag, env, composed)
+            result["attempts"] = attempt
+            return result
+        except RuntimeError as err:
+            if attempt == attempts:
+                raise
+            print(f"graph run failed (attempt {attempt}): {str(err).splitlines()[0]}",
+                  file=sys.stderr, flush=True)
+    raise AssertionError("unreachable")
 
 
 def write_results(results: dict[str, Any], out: Path) -> None:
@@ -342,11 +374,12 @@ def main() -> int:
         "load_average": [round(x, 2) for x in os.getloadavg()],
         "ping_pong": ping_pong(opts.executor, opts.window, env),
         "ping_pong_listener": ping_pong(opts.executor, opts.window, env, listener=True),
-        "graphs": [graph_run(n, opts.window, opts.executor, opts.bag, env) for n in opts.envs],
+        "graphs": [graph_run_retried(n, opts.window, opts.executor, opts.bag, env)
+                   for n in opts.envs],
     }
     if opts.composed:
-        results["graphs"] += [graph_run(n, opts.window, opts.executor, opts.bag, env,
-                                        composed=True) for n in opts.envs]
+        results["graphs"] += [graph_run_retried(n, opts.window, opts.executor, opts.bag, env,
+                                                composed=True) for n in opts.envs]
     results["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     write_results(results, Path(opts.out))
     return 0
