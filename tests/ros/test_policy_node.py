@@ -186,3 +186,21 @@ def test_help_and_bad_parameters(ros_env) -> None:
                            "checkpoint:=/nonexistent.pt"], cwd=REPO, env=ros_env(),
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "parameter checkpoint: cannot load" in proc.stderr
+
+
+def test_stall_timeout_keeps_the_other_envs_going_when_a_sim_stops(graph) -> None:
+    """Train mode with batching: env_0's sim stops after 5 steps (max_episodes reached), so
+    its batch slot stays empty; after stall_timeout the policy answers env_1 alone."""
+    policy = graph.add(PolicyNode(context=graph.context, parameter_overrides=params(
+        env_namespaces=["/env_0", "/env_1"], mode="train", task="moving", seed=3,
+        rollout_steps=1000, wait_for_learner=False, stall_timeout=0.3,
+        wait_for_action_subscribers=1, stats_period=0.0)))
+    s0 = sim(graph, max_episode_steps=5, action_timeout=0.0)
+    s1 = graph.add(SimNode(context=graph.context, namespace="/env_1", parameter_overrides=params(
+        task="moving", seed=8, max_episodes=1, max_episode_steps=30, action_timeout=0.0,
+        wait_for_subscribers=1, wait_for_action_publishers=1, stats_period=0.0)))
+    assert graph.spin_until(lambda: s0.finished and s1.finished, 60.0), (
+        s0.core.stats, s1.core.stats, policy.core.stats)
+    assert s1.core.stats.actions_applied == 30 and s1.core.stats.fallbacks == 0
+    assert s0.core.stats.actions_applied == 5
+    assert policy.core.stats.partial_batches >= 1
