@@ -53,7 +53,8 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
     # previous shared settings (0.25 updates/step of batch 128, actor 1e-4, critic 1e-3,
     # tau 0.005) both critics diverged (PDQN-Rco's greedy Q(s0) 12 on HardMove where no return
     # exceeds ~2.4), neither learned Moving in 150k steps. Not DI-engine's: PDQN-Rco's batch
-    # 128 (MP-DQN's; 320 costs ~2x per update here) and its linear epsilon over 5e4 steps.
+    # 128 (MP-DQN's; 320 costs ~2x per update here) and its linear epsilon over 5e4 steps;
+    # the critic fixes pdqn_multipass, pdqn_double_q and paddpg_twin_critic (TrainConfig).
     "paddpg-lag": {"replay_size": 50_000, "replay_batch_size": 32, "updates_per_step": 5 / 64,
                    "actor_lr": 1e-3, "critic_lr": 1e-3, "tau": 0.005, "epsilon_steps": 10_000},
     "pdqn-rco": {"replay_size": 1_000_000, "replay_batch_size": 128,
@@ -64,7 +65,9 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
 
 ALGO_TASK_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {
     # Off-policy budgets: chosen to finish in at most ~30 minutes with one torch thread on this
-    # 2-core machine (benchmarks/baseline_results.sh).
+    # 2-core machine (benchmarks/baseline_results.sh). Moving: PADDPG-Lag 400k steps (31k
+    # updates: 6 min when the machine was quiet, 20 min sharing it with four trainings),
+    # PDQN-Rco 240k (37k three-pass updates: 24 min shared); both still improved at 150k.
     # They collect with 16 envs x 200 steps per epoch on every task (an epoch is only
     # their logging period and the multiplier's update period).
     **{(algo, task): {**OFFPOLICY_DEFAULTS[algo], "total_steps": steps, "num_envs": 16,
@@ -201,9 +204,12 @@ class TrainConfig:
     """PDQN-Rco: double-Q target (van Hasselt et al. 2016): the argmax over ``k'`` from the
     online networks, its value from the target networks (False: the target's max, as
     Xiong et al.). On by default against the measured overestimation (ALGO_TASK_DEFAULTS)."""
-    paddpg_twin_critic: bool = False
+    paddpg_twin_critic: bool = True
     """PADDPG-Lag: clipped double-Q (Fujimoto et al. 2018, TD3): two reward critics, the TD
-    target from the minimum of their targets; the actor follows the first."""
+    target from the minimum of their targets; the actor follows the first (False: one
+    critic, Hausknecht & Stone and DI-engine). On by default: measured on Moving at 400k
+    steps, seed 0: held-out reward -0.38, success 0.10 with it, -0.71, 0.025 without; the
+    mean Q stayed near -0.15 with it and crept to 0.3 without (benchmarks/baseline_results.sh)."""
     pdqn_multipass: bool = True
     """PDQN-Rco: MP-DQN's multi-pass Q (Bester et al. 2019): ``Q(s, k, .)`` sees only the
     parameters the task's ``param_mask[k]`` marks (one pass per ``k``, the others zeroed;

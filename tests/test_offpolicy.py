@@ -23,7 +23,7 @@ from chpo_core.training import TIME_COLUMNS, train
 
 OFF_POLICY = ("paddpg-lag", "pdqn-rco")
 # Every algorithm once with its defaults and once with its options flipped.
-VARIANTS = [("paddpg-lag", {}), ("paddpg-lag", {"paddpg_twin_critic": True, "huber_loss": True}),
+VARIANTS = [("paddpg-lag", {}), ("paddpg-lag", {"paddpg_twin_critic": False, "huber_loss": True}),
             ("pdqn-rco", {}),
             ("pdqn-rco", {"pdqn_multipass": False, "pdqn_double_q": False, "huber_loss": True})]
 

@@ -10,9 +10,11 @@ One gradient step (:meth:`PADDPGLag.update`, on a replay minibatch):
 
 1. Critics: ``y_r = r + gamma (1 - terminated) Q_r'(s', mu'(s'))`` and the same for every
    cost with ``c``; MSE regression (Hausknecht & Stone use MSE; ``huber_loss``: Huber),
-   target networks ``'``. Option ``paddpg_twin_critic`` (off by default, as DI-engine's
-   hybrid DDPG): TD3's clipped double-Q, a second reward critic and ``y_r`` from the
-   minimum of the two target critics.
+   target networks ``'``. ``paddpg_twin_critic`` (the default; not in Hausknecht & Stone
+   nor DI-engine's hybrid DDPG): TD3's clipped double-Q, a second reward critic and ``y_r``
+   from the minimum of the two target critics (without it the critic's value crept upward
+   on Moving while the returns did not follow; with it it learned further, see the field's
+   docstring). The cost critic stays single (a minimum would under-estimate the cost).
 2. Actor: the objective ``J = (Q_r - lambda . Q_c) / (1 + sum lambda)`` at ``a = mu(s)``,
    i.e. the loss ``(-Q_r + lambda . Q_c) / (1 + sum lambda)`` (:func:`actor_loss`; the
    division keeps the step size comparable across lambda, as HPPO-Lag's advantage mix).
