@@ -99,9 +99,11 @@ class CHPO:
             raise ValueError(f"cost_limits must have one entry per cost signal {spec.cost_names}, "
                              f"got {list(cfg.cost_limits)}")
         self.cost_limits = np.asarray(cfg.cost_limits)
-        self.env = HybridVectorEnv(self.task, num_envs=cfg.num_envs)
+        assert cfg.num_envs is not None and cfg.rollout_steps is not None  # resolved
+        self.num_envs, self.rollout_steps = cfg.num_envs, cfg.rollout_steps
+        self.env = HybridVectorEnv(self.task, num_envs=self.num_envs)
         self.obs, _ = self.env.reset(
-            seed=[TRAIN_SEED_STRIDE * cfg.seed + i for i in range(cfg.num_envs)])
+            seed=[TRAIN_SEED_STRIDE * cfg.seed + i for i in range(self.num_envs)])
         self.model = HybridActorCritic(spec.obs_dim, spec.num_discrete, spec.num_params,
                                        spec.num_costs, spec.param_mask,
                                        log_std_init=cfg.log_std_init,
@@ -109,7 +111,7 @@ class CHPO:
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.learning_rate, eps=1e-5)
         self.sample_generator = torch.Generator().manual_seed(cfg.seed)
         self.shuffle_rng = np.random.default_rng(cfg.seed)
-        self.buffer = RolloutBuffer(cfg.rollout_steps, cfg.num_envs, spec.obs_dim,
+        self.buffer = RolloutBuffer(self.rollout_steps, self.num_envs, spec.obs_dim,
                                     spec.num_params, spec.num_costs)
         self.cost_estimator = EpisodicCostEstimator(spec.num_costs, cfg.cost_min_episodes,
                                                     cfg.cost_window)
@@ -127,7 +129,7 @@ class CHPO:
     def collect_rollout(self) -> tuple[RolloutBatch, dict[str, Any]]:
         """Run the current policy for one epoch; returns the batch and episode statistics."""
         episodes = EpisodeTally()
-        for t in range(self.config.rollout_steps):
+        for t in range(self.rollout_steps):
             out = self.model.act(self.obs, generator=self.sample_generator)
             step = self.env.step(out.k, out.p)
             ended = np.flatnonzero(step.info["done"])
