@@ -31,6 +31,14 @@ run() { local name=$1; shift; $T --out "runs/$name" "$@" > "runs/$name.log" 2>&1
   run blocking_chpo_window100 $B --algo chpo --cost-min-episodes 100000 --cost-window 100
   run blocking_hppo-lag $B --algo hppo-lag
 ) &
+(
+  # A binding limit on the paper's Moving (the unconstrained cost is about 0.2): 1M steps.
+  for algo in chpo hpo hppo-lag; do
+    .venv/bin/chpo train --cost-limit 0.1 --seed 0 --no-progress --torch-threads 1 \
+      --task moving --algo $algo --total-steps 1000000 --out runs/moving_${algo}_limit01 \
+      > runs/moving_${algo}_limit01.log 2>&1
+  done
+) &
 wait
 for r in runs/moving_chpo_default runs/moving_chpo_lam095 runs/moving_chpo_lam1; do
   .venv/bin/chpo eval --run "$r" --episodes 200 --seed 2 --json "$r/heldout_200.json"
