@@ -14,9 +14,11 @@ import tempfile
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import numpy as np
 import torch
 
 from chpo_core.policy import HybridActorCritic
+from chpo_core.tasks import HybridVectorEnv
 
 
 def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
@@ -69,3 +71,30 @@ def sha256_of(path: str | Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def env_state_dict(env: HybridVectorEnv[Any], obs: np.ndarray) -> dict[str, Any]:
+    """The vectorised env's full state (task state, generators, episode tallies, obs)."""
+    assert env.state is not None
+    return {
+        "state": {name: torch.from_numpy(np.ascontiguousarray(value).copy())
+                  for name, value in env.state._asdict().items()},
+        "rng": [rng.bit_generator.state for rng in env.rngs],
+        "episode_return": torch.from_numpy(env._episode_return.copy()),
+        "episode_cost": torch.from_numpy(env._episode_cost.copy()),
+        "episode_length": torch.from_numpy(env._episode_length.copy()),
+        "obs": torch.from_numpy(obs.copy()),
+    }
+
+
+def load_env_state(env: HybridVectorEnv[Any], state: dict[str, Any]) -> np.ndarray:
+    """Restore :func:`env_state_dict`; returns the current observations."""
+    assert env.state is not None
+    fields = state["state"]
+    env.state = type(env.state)(*(fields[name].numpy().copy() for name in env.state._fields))
+    for rng, rng_state in zip(env.rngs, state["rng"], strict=True):
+        rng.bit_generator.state = rng_state
+    env._episode_return[:] = state["episode_return"].numpy()
+    env._episode_cost[:] = state["episode_cost"].numpy()
+    env._episode_length[:] = state["episode_length"].numpy()
+    return np.asarray(state["obs"].numpy().copy())

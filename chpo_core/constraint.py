@@ -13,7 +13,8 @@ The estimate is the mean *undiscounted* episodic cost per signal.
 from __future__ import annotations
 
 from collections import deque
-from typing import NamedTuple
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -86,3 +87,17 @@ def choose_branch(mean_cost: np.ndarray, limits: np.ndarray, margin: float = 0.0
     relative = np.where(limits > 0, over / np.where(limits > 0, limits, 1.0), over)
     relative = np.where(over > margin, relative, -np.inf)
     return Branch(True, int(np.argmax(relative)))
+
+
+def cost_columns(cost_names: Sequence[str], episodic_cost: np.ndarray, estimate: CostEstimate,
+                 limits: np.ndarray) -> dict[str, Any]:
+    """The per-signal ``progress.csv`` columns every algorithm logs: the epoch's mean
+    episodic cost, the estimate the constraint handling used and the limit (the first
+    signal unsuffixed, the others suffixed ``_<name>``)."""
+    columns: dict[str, Any] = {}
+    for i, name in enumerate(cost_names):
+        suffix = "" if i == 0 else f"_{name}"
+        columns[f"charts/episodic_cost{suffix}"] = float(episodic_cost[i])
+        columns[f"switch/cost_estimate{suffix}"] = float(estimate.mean_cost[i])
+        columns[f"switch/cost_limit{suffix}"] = float(limits[i])
+    return columns

@@ -43,8 +43,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from chpo_core.checkpoint import env_state_dict, load_env_state
 from chpo_core.config import TrainConfig
-from chpo_core.constraint import EpisodicCostEstimator
+from chpo_core.constraint import EpisodicCostEstimator, cost_columns
 from chpo_core.lagrange import make_multiplier
 from chpo_core.networks import HIDDEN_SIZES, ObsNormalizer
 from chpo_core.replay import ReplayBatch, ReplayBuffer
@@ -125,33 +126,6 @@ def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
         p_target.mul_(1.0 - tau).add_(p_source, alpha=tau)
     for b_target, b_source in zip(target.buffers(), source.buffers(), strict=True):
         b_target.copy_(b_source)
-
-
-def env_state_dict(env: HybridVectorEnv[Any], obs: np.ndarray) -> dict[str, Any]:
-    """The vectorised env's full state (task state, generators, episode tallies, obs)."""
-    assert env.state is not None
-    return {
-        "state": {name: torch.from_numpy(np.ascontiguousarray(value).copy())
-                  for name, value in env.state._asdict().items()},
-        "rng": [rng.bit_generator.state for rng in env.rngs],
-        "episode_return": torch.from_numpy(env._episode_return.copy()),
-        "episode_cost": torch.from_numpy(env._episode_cost.copy()),
-        "episode_length": torch.from_numpy(env._episode_length.copy()),
-        "obs": torch.from_numpy(obs.copy()),
-    }
-
-
-def load_env_state(env: HybridVectorEnv[Any], state: dict[str, Any]) -> np.ndarray:
-    """Restore :func:`env_state_dict`; returns the current observations."""
-    assert env.state is not None
-    fields = state["state"]
-    env.state = type(env.state)(*(fields[name].numpy().copy() for name in env.state._fields))
-    for rng, rng_state in zip(env.rngs, state["rng"], strict=True):
-        rng.bit_generator.state = rng_state
-    env._episode_return[:] = state["episode_return"].numpy()
-    env._episode_cost[:] = state["episode_cost"].numpy()
-    env._episode_length[:] = state["episode_length"].numpy()
-    return np.asarray(state["obs"].numpy().copy())
 
 
 # -- the epoch loop ------------------------------------------------------------------------------
@@ -320,12 +294,10 @@ class OffPolicyAlgorithm:
             "switch/estimate_source": estimate.source,
             "switch/ca_ratio": float("nan"),
         }
+        row.update(cost_columns(self.task.spec.cost_names, stats["episodic_cost"], estimate,
+                                self.cost_limits))
         lam = self.multiplier.value
         for i, name in enumerate(self.task.spec.cost_names):
-            suffix = "" if i == 0 else f"_{name}"
-            row[f"charts/episodic_cost{suffix}"] = float(stats["episodic_cost"][i])
-            row[f"switch/cost_estimate{suffix}"] = float(estimate.mean_cost[i])
-            row[f"switch/cost_limit{suffix}"] = float(self.cost_limits[i])
             row["lagrange/multiplier" + ("" if i == 0 else f"_{name}")] = float(lam[i])
         for key in self.loss_keys():
             row[key] = sums[key] / count if count else float("nan")
@@ -347,8 +319,23 @@ class OffPolicyAlgorithm:
         raise NotImplementedError
 
     # -- checkpoints -------------------------------------------------------------------------------
+    actor_class: Any = None
+    """The subclass's actor module (``from_architecture``, ``architecture``, ``act``)."""
+    model: Any
+    """The subclass's actor instance (what evaluation runs and checkpoints save)."""
+
+    @property
+    def actor(self) -> Any:
+        return self.model
+
+    @classmethod
+    def actor_from_state(cls, state: dict[str, Any]) -> Any:
+        actor = cls.actor_class.from_architecture(state["architecture"])
+        actor.load_state_dict(state["networks"]["actor"])
+        return actor.eval()
+
     def architecture(self) -> dict[str, Any]:
-        raise NotImplementedError
+        return self.model.architecture()
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume bit-identically, replay buffer and every RNG included

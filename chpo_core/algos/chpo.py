@@ -41,8 +41,9 @@ import numpy as np
 import torch
 
 from chpo_core.buffers import RolloutBatch, RolloutBuffer
+from chpo_core.checkpoint import env_state_dict, load_env_state
 from chpo_core.config import TrainConfig
-from chpo_core.constraint import Branch, EpisodicCostEstimator, choose_branch
+from chpo_core.constraint import Branch, EpisodicCostEstimator, choose_branch, cost_columns
 from chpo_core.losses import (
     approx_kl,
     clip_fraction,
@@ -336,11 +337,8 @@ class CHPO:
             "switch/estimate_source": estimate.source,
             "switch/ca_ratio": self.ca_ratio(),
         }
-        for i, name in enumerate(self.task.spec.cost_names):
-            suffix = "" if i == 0 else f"_{name}"
-            row[f"charts/episodic_cost{suffix}"] = float(stats["episodic_cost"][i])
-            row[f"switch/cost_estimate{suffix}"] = float(estimate.mean_cost[i])
-            row[f"switch/cost_limit{suffix}"] = float(self.cost_limits[i])
+        row.update(cost_columns(self.task.spec.cost_names, stats["episodic_cost"], estimate,
+                                self.cost_limits))
         row.update(self.extra_columns())
         row.update(losses)
         row["losses/log_std_mean"] = float(self.model.log_std.detach().mean())
@@ -376,8 +374,6 @@ class CHPO:
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume bit-identically (tensors and plain Python values only,
         so it loads with ``torch.load(weights_only=True)``)."""
-        env = self.env
-        assert env.state is not None
         return {
             "config": self.config.to_dict(),
             "architecture": self.model.architecture(),
@@ -385,15 +381,7 @@ class CHPO:
             "optimizer": self.optimizer.state_dict(),
             "counters": {"global_step": self.global_step, "epoch": self.epoch,
                          "cost_updates": self.cost_updates},
-            "env": {
-                "state": {name: torch.from_numpy(np.ascontiguousarray(value).copy())
-                          for name, value in env.state._asdict().items()},
-                "rng": [rng.bit_generator.state for rng in env.rngs],
-                "episode_return": torch.from_numpy(env._episode_return.copy()),
-                "episode_cost": torch.from_numpy(env._episode_cost.copy()),
-                "episode_length": torch.from_numpy(env._episode_length.copy()),
-                "obs": torch.from_numpy(self.obs.copy()),
-            },
+            "env": env_state_dict(self.env, self.obs),
             "rng": {"sample": self.sample_generator.get_state(),
                     "shuffle": self.shuffle_rng.bit_generator.state,
                     "torch": torch.get_rng_state()},
@@ -409,17 +397,7 @@ class CHPO:
         self.global_step = counters["global_step"]
         self.epoch = counters["epoch"]
         self.cost_updates = counters["cost_updates"]
-        env = self.env
-        assert env.state is not None
-        fields = state["env"]["state"]
-        env.state = type(env.state)(*(fields[name].numpy().copy()
-                                      for name in env.state._fields))
-        for rng, rng_state in zip(env.rngs, state["env"]["rng"], strict=True):
-            rng.bit_generator.state = rng_state
-        env._episode_return[:] = state["env"]["episode_return"].numpy()
-        env._episode_cost[:] = state["env"]["episode_cost"].numpy()
-        env._episode_length[:] = state["env"]["episode_length"].numpy()
-        self.obs = state["env"]["obs"].numpy().copy()
+        self.obs = load_env_state(self.env, state["env"])
         self.sample_generator.set_state(state["rng"]["sample"])
         self.shuffle_rng.bit_generator.state = state["rng"]["shuffle"]
         torch.set_rng_state(state["rng"]["torch"])

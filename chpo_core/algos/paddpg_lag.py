@@ -138,6 +138,8 @@ def actor_loss(q_reward: torch.Tensor, q_costs: torch.Tensor, lam: torch.Tensor)
 class PADDPGLag(OffPolicyAlgorithm):
     """PA-DDPG with a Lagrange multiplier; see the module docstring."""
 
+    actor_class = PADDPGActor
+
     def build(self) -> None:
         cfg, spec = self.config, self.task.spec
         self.num_discrete, self.num_params = spec.num_discrete, spec.num_params
@@ -233,19 +235,6 @@ class PADDPGLag(OffPolicyAlgorithm):
                 "losses/q_reward_mean", "losses/q_cost_mean")
 
     # -- the interface -----------------------------------------------------------------------------
-    @property
-    def actor(self) -> PADDPGActor:
-        return self.model
-
-    @classmethod
-    def actor_from_state(cls, state: dict[str, Any]) -> PADDPGActor:
-        actor = PADDPGActor.from_architecture(state["architecture"])
-        actor.load_state_dict(state["networks"]["actor"])
-        return actor.eval()
-
-    def architecture(self) -> dict[str, Any]:
-        return self.model.architecture()
-
     def networks(self) -> dict[str, nn.Module]:
         nets: dict[str, nn.Module] = {
             "actor": self.model, "critic_reward": self.critic_reward,

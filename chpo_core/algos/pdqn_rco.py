@@ -157,6 +157,8 @@ def param_objective(q_all: torch.Tensor) -> torch.Tensor:
 class PDQNRco(OffPolicyAlgorithm):
     """P-DQN with RCPO's penalised reward; see the module docstring."""
 
+    actor_class = PDQNActor
+
     def build(self) -> None:
         cfg, spec = self.config, self.task.spec
         self.num_discrete, self.num_params = spec.num_discrete, spec.num_params
@@ -230,19 +232,6 @@ class PDQNRco(OffPolicyAlgorithm):
                 "losses/penalised_reward_mean")
 
     # -- the interface -----------------------------------------------------------------------------
-    @property
-    def actor(self) -> PDQNActor:
-        return self.model
-
-    @classmethod
-    def actor_from_state(cls, state: dict[str, Any]) -> PDQNActor:
-        actor = PDQNActor.from_architecture(state["architecture"])
-        actor.load_state_dict(state["networks"]["actor"])
-        return actor.eval()
-
-    def architecture(self) -> dict[str, Any]:
-        return self.model.architecture()
-
     def networks(self) -> dict[str, nn.Module]:
         return {"actor": self.model, "actor_target": self.model_target}
 
