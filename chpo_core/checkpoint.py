@@ -74,12 +74,15 @@ def sha256_of(path: str | Path) -> str:
 
 
 def env_state_dict(env: HybridVectorEnv[Any], obs: np.ndarray) -> dict[str, Any]:
-    """The vectorised env's full state (task state, generators, episode tallies, obs)."""
+    """The vectorised env's full state (task state, generators and their drawn but unused
+    reset uniforms, episode tallies, obs)."""
     assert env.state is not None
     return {
         "state": {name: torch.from_numpy(np.ascontiguousarray(value).copy())
                   for name, value in env.state._asdict().items()},
         "rng": [rng.bit_generator.state for rng in env.rngs],
+        "reset_uniforms": torch.from_numpy(env.reset_uniforms.copy()),
+        "reset_cursor": torch.from_numpy(env.reset_cursor.copy()),
         "episode_return": torch.from_numpy(env._episode_return.copy()),
         "episode_cost": torch.from_numpy(env._episode_cost.copy()),
         "episode_length": torch.from_numpy(env._episode_length.copy()),
@@ -94,6 +97,16 @@ def load_env_state(env: HybridVectorEnv[Any], state: dict[str, Any]) -> np.ndarr
     env.state = type(env.state)(*(fields[name].numpy().copy() for name in env.state._fields))
     for rng, rng_state in zip(env.rngs, state["rng"], strict=True):
         rng.bit_generator.state = rng_state
+    if "reset_uniforms" in state:
+        saved = state["reset_uniforms"]
+        if tuple(saved.shape) != env.reset_uniforms.shape:
+            raise ValueError(f"checkpoint field 'reset_uniforms' has shape {tuple(saved.shape)}, "
+                             f"the env needs {env.reset_uniforms.shape} (num_envs, reset_block, "
+                             "num_uniforms)")
+        env.reset_uniforms[:] = saved.numpy()
+        env.reset_cursor[:] = state["reset_cursor"].numpy()
+    else:  # a checkpoint from before reset blocks: its generators are at the next reset's draw
+        env.reset_cursor[:] = env.reset_block
     env._episode_return[:] = state["episode_return"].numpy()
     env._episode_cost[:] = state["episode_cost"].numpy()
     env._episode_length[:] = state["episode_length"].numpy()

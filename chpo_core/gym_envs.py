@@ -66,7 +66,8 @@ class HybridTaskEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
         self.task = TASKS[self.task_name](**task_kwargs)
         self.render_mode = render_mode
         self.observation_space, self.action_space = _spaces(self.task)
-        self.core = HybridVectorEnv(self.task, num_envs=1, autoreset=False)
+        # reset_block=1: np_random is Gymnasium's, shared with the user; it advances only at resets.
+        self.core = HybridVectorEnv(self.task, num_envs=1, autoreset=False, reset_block=1)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None

@@ -144,6 +144,71 @@ def test_batch_equals_envs_stepped_one_by_one(name, kwargs):
                 episode_over = terminated
 
 
+def _trace(env: HybridVectorEnv, actions) -> list:
+    out = [env.reset(seed=3)[0]]
+    for k, p in actions:
+        step = env.step(k, p)
+        out += [step.obs, step.reward, step.cost, step.terminated, step.info["final_obs"],
+                *env.state]
+    return out
+
+
+@pytest.mark.parametrize(("name", "kwargs"), VARIANTS, ids=IDS)
+def test_reset_block_changes_no_result(name, kwargs):
+    """Drawing several resets' uniforms per generator call gives every reset the same
+    uniforms as drawing them one reset at a time (across block boundaries too)."""
+    n, steps = 8, 500
+    rng = np.random.default_rng(9)
+    spec = make_task(name, **kwargs).spec
+    actions = [random_actions(spec, n, rng) for _ in range(steps)]
+    one_at_a_time = HybridVectorEnv(make_task(name, **kwargs), num_envs=n, reset_block=1)
+    reference = _trace(one_at_a_time, actions)
+    for block in (3, 16):
+        env = HybridVectorEnv(make_task(name, **kwargs), num_envs=n, reset_block=block)
+        trace = _trace(env, actions)
+        assert all(np.array_equal(a, b) for a, b in zip(reference, trace, strict=True))
+    # The test means something only if some env crossed a block boundary (its reset at
+    # reset() and at least three more).
+    resets_per_env = sum(step.astype(int) for step in reference[4::5 + len(env.state)])
+    assert resets_per_env.max() >= 3
+
+
+def test_reset_block_is_checked():
+    with pytest.raises(ValueError, match="reset_block"):
+        HybridVectorEnv(make_task("moving"), num_envs=2, reset_block=0)
+
+
+def test_env_checkpoint_keeps_the_drawn_uniforms():
+    """A checkpoint taken mid-block resumes bit-identically, and one written before reset
+    blocks existed (generators at the next reset's draw, no saved uniforms) does too."""
+    from chpo_core.checkpoint import env_state_dict, load_env_state
+
+    task = make_task("hardmove", num_actuators=4)
+    rng = np.random.default_rng(4)
+    actions = [random_actions(task.spec, 5, rng) for _ in range(60)]
+    for old_format in (False, True):
+        env = HybridVectorEnv(task, num_envs=5, reset_block=1 if old_format else 16)
+        env.reset(seed=1)
+        for k, p in actions[:30]:
+            obs = env.step(k, p).obs
+        saved = env_state_dict(env, obs)
+        if old_format:
+            del saved["reset_uniforms"], saved["reset_cursor"]
+        else:
+            assert 0 < env.reset_cursor.min() and env.reset_cursor.max() < 16  # mid-block
+        resumed = HybridVectorEnv(task, num_envs=5, reset_block=16)
+        resumed.reset(seed=99)  # a different stream, overwritten by the load
+        assert np.array_equal(load_env_state(resumed, saved), obs)
+        for k, p in actions[30:]:
+            a, b = env.step(k, p), resumed.step(k, p)
+            assert np.array_equal(a.obs, b.obs) and np.array_equal(a.reward, b.reward)
+            assert np.array_equal(a.cost, b.cost)
+    wrong = HybridVectorEnv(task, num_envs=5, reset_block=4)
+    wrong.reset(seed=0)
+    with pytest.raises(ValueError, match="reset_uniforms"):
+        load_env_state(wrong, env_state_dict(env, obs))
+
+
 @pytest.mark.parametrize(("name", "kwargs"), VARIANTS, ids=IDS)
 def test_autoreset_contract(name, kwargs):
     """SAME_STEP: the ending step's obs is the next episode's first; final_obs keeps the last."""

@@ -1,9 +1,17 @@
 """``HybridVectorEnv``: N copies of a task stepped as one array operation, with masked auto-reset.
 
 Seeding: env ``i`` owns the generator ``np.random.default_rng(seed + i)`` (Gymnasium's
-convention for an integer vector seed) and draws ``task.num_uniforms`` uniforms from it at
-each of its resets, so env ``i`` of any batch is bit-identical to a single env seeded with
-``seed + i``.
+convention for an integer vector seed) and its ``j``-th reset uses the ``j``-th block of
+``task.num_uniforms`` uniforms of that generator's stream, so env ``i`` of any batch is
+bit-identical to a single env seeded with ``seed + i``. The uniforms of ``reset_block``
+resets are drawn per generator call and kept until used (one call costs ~1 us, most of it
+call overhead, and an env that ends costs a Python-level call; with blocks, a step's resets
+gather their uniforms as one array operation and only one reset in ``reset_block`` calls
+the generator). Doubles come off a numpy ``Generator`` one 64-bit draw each, in order, so
+the block changes *when* a generator advances, never which uniforms a reset gets:
+``reset_block`` does not change any result. (It does change ``rngs[i].bit_generator.state``
+between resets; a checkpoint saves the unused uniforms with it,
+:func:`chpo_core.checkpoint.env_state_dict`.)
 
 Auto-reset contract (Gymnasium's ``SAME_STEP`` mode): when env ``i`` ends at a step,
 ``obs[i]`` is already the first observation of its next episode, while ``reward``, ``cost``,
@@ -22,6 +30,14 @@ from typing import Any, Generic, NamedTuple
 import numpy as np
 
 from chpo_core.tasks.base import HybridTask, StateT, validate_action
+
+
+DEFAULT_RESET_BLOCK = 16
+"""Resets' worth of uniforms drawn per generator call (see the module docstring). Measured
+here at 4096 envs, CPU time per batch step with blocks of 1 / 4 / 8 / 16: Moving (4 zones,
+~36 resets per step) 720 / 631 / 606 / 607 us, HardMove (n = 4, ~1500 resets per step)
+3228 / 2938 / 2730 / 2475 us. The block costs ``16 * num_uniforms * 8`` bytes per env (9 KB
+with 4 zones)."""
 
 
 class VectorStep(NamedTuple):
@@ -72,14 +88,22 @@ def _scatter(state: StateT, index: np.ndarray, fresh: StateT, previous: StateT) 
 class HybridVectorEnv(Generic[StateT]):
     """Vectorised, auto-resetting runner of a :class:`HybridTask` (see the module docstring)."""
 
-    def __init__(self, task: HybridTask[StateT], num_envs: int = 1, autoreset: bool = True):
+    def __init__(self, task: HybridTask[StateT], num_envs: int = 1, autoreset: bool = True,
+                 reset_block: int = DEFAULT_RESET_BLOCK):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if reset_block < 1:
+            raise ValueError(f"reset_block must be >= 1, got {reset_block}")
         self.task = task
         self.spec = task.spec
         self.num_envs = num_envs
         self.autoreset = autoreset
+        self.reset_block = reset_block
         self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(num_envs)]
+        # Drawn but unused reset uniforms: env i's next reset uses
+        # reset_uniforms[i, reset_cursor[i]]; a cursor at reset_block means "draw a block".
+        self.reset_uniforms = np.empty((num_envs, reset_block, task.num_uniforms))
+        self.reset_cursor = np.full(num_envs, reset_block, dtype=np.int64)
         self.state: StateT | None = None
         self._episode_return = np.zeros(num_envs)
         self._episode_cost = np.zeros((num_envs, self.spec.num_costs))
@@ -96,21 +120,30 @@ class HybridVectorEnv(Generic[StateT]):
             seeds = list(seed)
             if len(seeds) != self.num_envs:
                 raise ValueError(f"seed must have {self.num_envs} entries, got {len(seeds)}")
-        self.rngs = [np.random.default_rng(s) for s in seeds]
+        self.set_generators([np.random.default_rng(s) for s in seeds])
 
     def set_generators(self, rngs: list[np.random.Generator]) -> None:
-        """Use the given generators (the single-env Gymnasium wrapper passes its own)."""
+        """Use the given generators (the single-env Gymnasium wrapper passes its own, with
+        ``reset_block=1`` so that it draws from it only at its resets). Uniforms drawn from
+        the previous generators are dropped."""
         if len(rngs) != self.num_envs:
             raise ValueError(f"need {self.num_envs} generators, got {len(rngs)}")
         self.rngs = list(rngs)
+        self.reset_cursor[:] = self.reset_block
 
     def _draw(self, index: np.ndarray) -> np.ndarray:
-        """``task.num_uniforms`` uniforms from each listed env's own generator."""
-        u = np.empty((len(index), self.task.num_uniforms))
-        rngs = self.rngs
-        for row, i in enumerate(index.tolist()):
-            rngs[i].random(out=u[row])
-        return u
+        """The next reset's ``task.num_uniforms`` uniforms of each listed env (distinct
+        indices), from its own generator's stream."""
+        cursor = self.reset_cursor.take(index)
+        empty = index[cursor == self.reset_block]
+        if len(empty):
+            rngs, block = self.rngs, self.reset_uniforms
+            for i in empty.tolist():
+                rngs[i].random(out=block[i])
+            self.reset_cursor[empty] = 0
+            cursor = self.reset_cursor.take(index)
+        self.reset_cursor[index] = cursor + 1
+        return self.reset_uniforms[index, cursor]
 
     def reset(
         self, seed: int | Sequence[int | None] | None = None
