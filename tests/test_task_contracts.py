@@ -195,7 +195,7 @@ def test_env_checkpoint_keeps_the_drawn_uniforms():
         if old_format:
             del saved["reset_uniforms"], saved["reset_cursor"]
         else:
-            assert 0 < env.reset_cursor.min() and env.reset_cursor.max() < 16  # mid-block
+            assert env.reset_cursor.min() > 0 and env.reset_cursor.max() < 16  # mid-block
         resumed = HybridVectorEnv(task, num_envs=5, reset_block=16)
         resumed.reset(seed=99)  # a different stream, overwritten by the load
         assert np.array_equal(load_env_state(resumed, saved), obs)

@@ -31,7 +31,6 @@ import numpy as np
 
 from chpo_core.tasks.base import HybridTask, StateT, validate_action
 
-
 DEFAULT_RESET_BLOCK = 16
 """Resets' worth of uniforms drawn per generator call (see the module docstring). Measured
 here at 4096 envs, CPU time per batch step with blocks of 1 / 4 / 8 / 16: Moving (4 zones,

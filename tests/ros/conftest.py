@@ -71,6 +71,49 @@ def spin_until(executor: Any, done: Callable[[], bool], timeout: float) -> bool:
     return True
 
 
+class NodeGraph:
+    """The nodes of one test on one executor, plus a listener node that records every
+    observation of namespace ``ns`` (and every action, with ``record_actions``)."""
+
+    def __init__(self, context: Any, executor_kind: str = "single", ns: str = "/env_0",
+                 record_actions: bool = False, timeout: float = 20.0):
+        import rclpy
+        from chpo_msgs.msg import HybridAction, Observation
+
+        from chpo_ros import interfaces as itf
+        from chpo_ros.conversions import parse_action, parse_observation
+        from chpo_ros.runtime import make_executor
+
+        self.context = context
+        self.timeout = timeout
+        self.executor = make_executor(executor_kind, context)
+        self.nodes: list[Any] = []
+        self.observations: list[Any] = []
+        self.actions: list[Any] = []
+        self.listener = self.add(rclpy.create_node("test_listener", namespace=ns,
+                                                   context=context))
+        self.listener.create_subscription(
+            Observation, itf.OBSERVATION,
+            lambda m: self.observations.append(parse_observation(m, copy=True)), itf.CONTROL)
+        if record_actions:
+            self.listener.create_subscription(
+                HybridAction, itf.ACTION,
+                lambda m: self.actions.append(parse_action(m, copy=True)), itf.CONTROL)
+
+    def add(self, node: Any) -> Any:
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def spin_until(self, done: Callable[[], bool], timeout: float | None = None) -> bool:
+        return spin_until(self.executor, done, self.timeout if timeout is None else timeout)
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        for node in self.nodes:
+            node.destroy_node()
+
+
 def stop_process(proc: subprocess.Popen[str], timeout: float = 15.0) -> tuple[str, str]:
     """SIGTERM our child by PID and collect its output (SIGKILL only if it hangs)."""
     if proc.poll() is None:

@@ -14,8 +14,8 @@ pytest.importorskip("rclpy")
 pytest.importorskip("chpo_msgs.msg")
 
 import rclpy
-from chpo_msgs.msg import HybridAction, Observation, PolicyUpdate
-from conftest import REPO, params, spin_until
+from chpo_msgs.msg import PolicyUpdate
+from conftest import REPO, NodeGraph, params
 
 from chpo_core.algos.chpo import CHPO
 from chpo_core.checkpoint import load_policy, save_checkpoint, sha256_of
@@ -23,7 +23,6 @@ from chpo_core.config import TrainConfig
 from chpo_ros import conversions as cv
 from chpo_ros import interfaces as itf
 from chpo_ros.policy_node import PolicyNode
-from chpo_ros.runtime import make_executor
 from sim_nodes.sim_node import SimNode
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]
@@ -49,46 +48,14 @@ def make_checkpoint(path, task: str = "moving", seed: int = 0, epoch: int = 0,
     return save_checkpoint(algo.state_dict(), path)
 
 
-class Graph:
-    """Nodes on one executor plus a listener of the env's observations and actions."""
-
-    def __init__(self, context):
-        self.context = context
-        self.executor = make_executor("single", context)
-        self.nodes: list = []
-        self.observations: list = []
-        self.actions: list = []
-        self.listener = self.add(rclpy.create_node("test_listener", namespace=NS,
-                                                   context=context))
-        self.listener.create_subscription(
-            Observation, itf.OBSERVATION,
-            lambda m: self.observations.append(cv.parse_observation(m, copy=True)), itf.CONTROL)
-        self.listener.create_subscription(
-            HybridAction, itf.ACTION,
-            lambda m: self.actions.append(cv.parse_action(m, copy=True)), itf.CONTROL)
-
-    def add(self, node):
-        self.nodes.append(node)
-        self.executor.add_node(node)
-        return node
-
-    def spin_until(self, done, timeout: float = 30.0) -> bool:
-        return spin_until(self.executor, done, timeout)
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        for node in self.nodes:
-            node.destroy_node()
-
-
 @pytest.fixture
 def graph(context):
-    g = Graph(context)
+    g = NodeGraph(context, record_actions=True, timeout=30.0)
     yield g
     g.close()
 
 
-def sim(graph: Graph, task: str = "moving", **extra) -> SimNode:
+def sim(graph: NodeGraph, task: str = "moving", **extra) -> SimNode:
     values = {"task": task, "seed": 7, "max_episodes": 1, "max_episode_steps": 25,
               "action_timeout": 20.0, "wait_for_subscribers": 2,
               "wait_for_action_publishers": 1, "stats_period": 0.0, **extra}

@@ -11,15 +11,12 @@ pytest.importorskip("rclpy")
 pytest.importorskip("chpo_msgs.msg")
 
 import rclpy
-from chpo_msgs.msg import Observation
 from chpo_msgs.srv import ResetTask
-from conftest import headless_episodes, params, spin_until
+from conftest import NodeGraph, headless_episodes, params
 from rclpy.parameter import Parameter
 
 from chpo_core.tasks import make_task
 from chpo_ros import interfaces as itf
-from chpo_ros.conversions import parse_observation
-from chpo_ros.runtime import make_executor
 from sim_nodes.gym_bridge import GymBridgeNode
 from sim_nodes.sim_node import SimNode
 
@@ -27,37 +24,9 @@ pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 NS = "/env_0"
 
 
-class Graph:
-    """Nodes of one test on one executor, plus a listener recording every observation."""
-
-    def __init__(self, context, executor_kind: str = "single"):
-        self.context = context
-        self.executor = make_executor(executor_kind, context)
-        self.nodes: list = []
-        self.observations: list = []
-        listener = self.add(rclpy.create_node("test_listener", namespace=NS, context=context))
-        listener.create_subscription(Observation, itf.OBSERVATION,
-                                     lambda m: self.observations.append(parse_observation(
-                                         m, copy=True)), itf.CONTROL)
-        self.listener = listener
-
-    def add(self, node):
-        self.nodes.append(node)
-        self.executor.add_node(node)
-        return node
-
-    def spin_until(self, done, timeout: float = 20.0) -> bool:
-        return spin_until(self.executor, done, timeout)
-
-    def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        for node in self.nodes:
-            node.destroy_node()
-
-
 @pytest.fixture
 def graph(context):
-    g = Graph(context)
+    g = NodeGraph(context)
     yield g
     g.close()
 
@@ -86,7 +55,7 @@ def assert_matches(observations, rows) -> None:
 @pytest.mark.parametrize("executor_kind", ["single", "events"])
 def test_lockstep_episodes_bit_identical_to_headless(context, responder, executor_kind) -> None:
     """Two full episodes (auto-reset in between) equal HybridVectorEnv's, bit for bit."""
-    g = Graph(context, executor_kind)
+    g = NodeGraph(context, executor_kind)
     try:
         sim = g.add(SimNode(context=context, namespace=NS, parameter_overrides=params(
             task="moving", seed=3, max_episodes=2, wait_for_subscribers=2, action_timeout=10.0,
