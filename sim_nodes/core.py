@@ -79,11 +79,14 @@ class SimStats:
 
 class _CoreBase:
     def __init__(self, backend: EnvBackend, *, action_timeout: float = 1.0,
-                 max_episode_steps: int = 0, max_episodes: int = 0, seed_stride: int = 0):
+                 max_episode_steps: int = 0, max_episodes: int = 0, seed_stride: int = 0,
+                 first_episode_id: int = 0):
         if action_timeout < 0:
             raise ValueError(f"action_timeout must be >= 0, got {action_timeout}")
         if seed_stride < 0:
             raise ValueError(f"seed_stride must be >= 0, got {seed_stride}")
+        if not 0 <= first_episode_id < 2**63:
+            raise ValueError(f"first_episode_id must be in [0, 2**63), got {first_episode_id}")
         self.seed_stride = int(seed_stride)
         """> 0: every automatic reset re-seeds, episode ``j`` after a seeded reset with
         ``s`` getting ``s + j * seed_stride`` (a fresh env per episode, as headless
@@ -96,7 +99,9 @@ class _CoreBase:
         self.max_episode_steps = int(max_episode_steps)
         self.max_episodes = int(max_episodes)
         self.stats = SimStats()
-        self.episode_id = -1
+        self.episode_id = int(first_episode_id) - 1
+        """Id of the current episode; the first reset makes it ``first_episode_id`` (the node
+        passes a start-up time, so that a restarted sim's ids continue above its old ones)."""
         self.step_id = 0
         self.finished = False
         self.started = False

@@ -81,6 +81,12 @@ class ServerConfig:
                                             low=0.0)
     stats_period: float = option(10.0, "Seconds between statistics log lines (0: off).",
                                  low=0.0, high=1e6)
+    first_episode_id: int = option(
+        -1, "Id of the first episode (later ones count up). -1: the start-up time in "
+        "microseconds since the Unix epoch, so that a restarted sim (or robot bridge) "
+        "continues above the ids it used before: the policy, recorder and learner order an "
+        "env's steps by (episode_id, step_id) and ignore ids they have passed.",
+        low=-1, high=2**62)
 
     def __post_init__(self) -> None:
         if not self.cost_limits:
@@ -106,9 +112,11 @@ class EnvServerNode(ChpoNode):
         cfg, spec = self.cfg, self.backend.spec
         self.frame_id = self.get_namespace().strip("/") or self.get_name()
         core_cls = LockstepCore if cfg.lockstep else RealtimeCore
+        first_id = cfg.first_episode_id if cfg.first_episode_id >= 0 else time.time_ns() // 1000
         self.core = core_cls(self.backend, action_timeout=cfg.effective_timeout,
                              max_episode_steps=cfg.max_episode_steps,
-                             max_episodes=cfg.max_episodes, seed_stride=cfg.seed_stride)
+                             max_episodes=cfg.max_episodes, seed_stride=cfg.seed_stride,
+                             first_episode_id=first_id)
 
         self.spec_pub = self.create_publisher(TaskSpecMsg, itf.TASK_SPEC, itf.LATCHED,
                                               qos_overriding_options=itf.QOS_OVERRIDES)
@@ -132,7 +140,8 @@ class EnvServerNode(ChpoNode):
         self.get_logger().info(
             f"serving {spec.task_name!r} ({cfg.mode}): obs_dim={spec.obs_dim} "
             f"K={spec.num_discrete} P={spec.num_params} costs={list(spec.cost_names)}; "
-            f"waiting for {cfg.wait_for_subscribers} observation subscriber(s)")
+            f"first episode id {first_id}; waiting for {cfg.wait_for_subscribers} "
+            "observation subscriber(s)")
 
     # -- helpers ----------------------------------------------------------------------------
     def _now_ns(self) -> int:

@@ -39,7 +39,8 @@ def episode_graph(tmp_path, **extra) -> dict:
              "params": {"bag_path": str(tmp_path / "bag"), "stats_period": 0.0}},
             {"executable": "chpo-sim",
              "params": {"task": "moving", "seed": 9, "max_episodes": 1,
-                        "max_episode_steps": 60, "action_timeout": 10.0, "stats_period": 0.0}},
+                        "max_episode_steps": 60, "action_timeout": 10.0, "stats_period": 0.0,
+                        "first_episode_id": 0}},  # the responder's faults name episode 0
             {"name": "responder", "cmd": ["python", str(RESPONDER)],
              "class": f"{RESPONDER}:ResponderNode", "per_env": True,
              "publishes": ["action"], "subscribes": ["task_spec", "observation"],

@@ -87,6 +87,36 @@ def test_answers_a_sim_with_the_ids_and_log_probs_of_model_act(graph, tmp_path) 
     assert not any(o.fallback_applied for o in graph.observations)
 
 
+@pytest.mark.parametrize("first_episode_id", [-1, 0])
+def test_a_restarted_sim_is_answered_when_its_ids_continue(graph, tmp_path,
+                                                           first_episode_id) -> None:
+    """A sim replaced mid-episode by a new process: with the default first_episode_id (-1,
+    the start-up time) the new sim's ids are above the old ones and the policy answers it.
+    Ids restarting at 0 look like old observations to the policy (as to the recorder and the
+    learner), so it ignores them and the new sim times out: why -1 is the default."""
+    ckpt = make_checkpoint(tmp_path / "ckpt.pt")
+    policy = graph.add(PolicyNode(context=graph.context, parameter_overrides=params(
+        env_namespaces=[NS], checkpoint=str(ckpt), wait_for_action_subscribers=2,
+        stats_period=0.0)))
+    old = sim(graph, max_episodes=0, max_episode_steps=0, first_episode_id=first_episode_id)
+    assert graph.spin_until(lambda: len(graph.actions) >= 10)
+    last_old_id = old.core.episode_id
+    graph.executor.remove_node(old)
+    graph.nodes.remove(old)
+    old.destroy_node()  # the "crash": mid-episode, its open step never answered
+    new = sim(graph, max_episodes=1, max_episode_steps=5, action_timeout=0.2,
+              first_episode_id=first_episode_id)
+    assert graph.spin_until(lambda: new.finished), new.core.stats
+    stats = new.core.stats
+    if first_episode_id == -1:
+        assert new.core.episode_id > last_old_id
+        assert stats.actions_applied == 5 and stats.fallbacks == 0
+    else:
+        assert new.core.episode_id == last_old_id == 0
+        assert stats.timeouts == 5 and stats.actions_applied == 0
+        assert policy.core.stats.old_observations >= 5
+
+
 def test_refuses_a_task_spec_that_does_not_match_its_network(graph, tmp_path) -> None:
     ckpt = make_checkpoint(tmp_path / "hardmove.pt", task="hardmove")  # K=16, P=4
     policy = graph.add(PolicyNode(context=graph.context, parameter_overrides=params(

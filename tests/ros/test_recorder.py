@@ -39,7 +39,8 @@ def test_recorder_pairs_a_live_episode_into_topic_and_bag(context, responder, tm
     sim = SimNode(context=context, namespace="/env_0", parameter_overrides=[
         Parameter("seed", value=6), Parameter("max_episodes", value=1),
         Parameter("max_episode_steps", value=40), Parameter("action_timeout", value=1.0),
-        Parameter("wait_for_subscribers", value=2), Parameter("stats_period", value=0.0)])
+        Parameter("wait_for_subscribers", value=2), Parameter("stats_period", value=0.0),
+        Parameter("first_episode_id", value=0)])  # the responder's faults name episode 0
     resp = responder.ResponderNode(context=context, namespace="/env_0",
                                    parameter_overrides=[Parameter("faults", value=faults)])
     listener = rclpy.create_node("test_transitions", context=context)

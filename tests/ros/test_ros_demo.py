@@ -52,5 +52,7 @@ def test_demo_continues_a_headless_run_through_the_nodes_and_evaluates_it(tmp_pa
     assert summary["episodes_matching_headless"] == 4
     assert via_ros["reward_mean"] == pytest.approx(headless["reward_mean"], abs=1e-6)
     episodes = json.loads((out / "eval_episodes.json").read_text())["episodes"]
-    assert sorted((e["env"], e["episode_id"]) for e in episodes) == [
-        ("env_0", 0), ("env_0", 1), ("env_1", 0), ("env_1", 1)]
+    # Two consecutive episodes per env (ids count up from each sim's start-up time).
+    ids = {env: sorted(e["episode_id"] for e in episodes if e["env"] == env)
+           for env in ("env_0", "env_1")}
+    assert all(len(v) == 2 and v[1] == v[0] + 1 and v[0] > 0 for v in ids.values()), ids

@@ -233,3 +233,10 @@ def test_seed_stride_gives_each_episode_a_fresh_seeded_env_like_headless_evaluat
             current = out[-1]
     with pytest.raises(ValueError, match="seed_stride"):
         LockstepCore(TaskBackend(make_task("moving")), seed_stride=-1)
+
+
+def test_first_episode_id_numbers_the_episodes() -> None:
+    core = LockstepCore(TaskBackend(make_task("moving")), first_episode_id=41)
+    assert core.reset(0).episode_id == 41 and core.reset().episode_id == 42
+    with pytest.raises(ValueError, match="first_episode_id"):
+        LockstepCore(TaskBackend(make_task("moving")), first_episode_id=-1)

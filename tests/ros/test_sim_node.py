@@ -59,7 +59,7 @@ def test_lockstep_episodes_bit_identical_to_headless(context, responder, executo
     try:
         sim = g.add(SimNode(context=context, namespace=NS, parameter_overrides=params(
             task="moving", seed=3, max_episodes=2, wait_for_subscribers=2, action_timeout=10.0,
-            stats_period=0.0)))
+            stats_period=0.0, first_episode_id=0)))
         g.add(responder.ResponderNode(context=context, namespace=NS))
         assert g.spin_until(lambda: sim.finished), sim.core.stats
         g.spin_until(lambda: False, 0.05)  # let the listener take the last observation
@@ -77,7 +77,7 @@ def test_bad_actions_are_rejected_flagged_and_the_node_stays_up(graph, responder
               "0/14:stale_then_ok,0/16:dup")
     sim = graph.add(SimNode(context=graph.context, namespace=NS, parameter_overrides=params(
         task="moving", seed=8, max_episodes=1, action_timeout=1.0, wait_for_subscribers=2,
-        max_episode_steps=30, stats_period=0.0)))
+        max_episode_steps=30, stats_period=0.0, first_episode_id=0)))
     graph.add(responder.ResponderNode(context=graph.context, namespace=NS,
                                       parameter_overrides=params(faults=faults)))
     assert graph.spin_until(lambda: sim.finished)
@@ -99,7 +99,8 @@ def test_bad_actions_are_rejected_flagged_and_the_node_stays_up(graph, responder
 def test_reset_service_and_runtime_parameters(graph, responder) -> None:
     sim = graph.add(SimNode(context=graph.context, namespace=NS, parameter_overrides=params(
         task="hardmove", num_actuators=6, seed=1, wait_for_subscribers=1,
-        wait_for_action_publishers=0, action_timeout=30.0, stats_period=0.0)))
+        wait_for_action_publishers=0, action_timeout=30.0, stats_period=0.0,
+        first_episode_id=0)))
     client_node = graph.add(rclpy.create_node("test_client", namespace=NS,
                                               context=graph.context))
     client = client_node.create_client(ResetTask, itf.RESET_SERVICE)
@@ -174,8 +175,10 @@ def test_gym_bridge_serves_a_registered_gymnasium_env(graph, responder) -> None:
     obs, _ = env.reset(seed=4)
     got = graph.observations
     assert np.array_equal(got[0].obs, obs)
+    assert got[0].episode_id > 10**15 and {o.episode_id for o in got} == {got[0].episode_id}
     for item in got[1:]:
-        k, p = responder.scripted_action(0, item.step_id - 1, 3, 2)
+        # ids count up from the bridge's start-up time (first_episode_id -1, the default)
+        k, p = responder.scripted_action(item.episode_id, item.step_id - 1, 3, 2)
         obs, reward, term, trunc, info = env.step((k, p))
         assert np.array_equal(item.obs, obs) and item.reward == reward
         assert item.costs.tolist() == [info["cost"]] and item.terminated == term
