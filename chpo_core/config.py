@@ -55,11 +55,31 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
     # exceeds ~2.4), neither learned Moving in 150k steps. Not DI-engine's: PDQN-Rco's batch
     # 128 (MP-DQN's; 320 costs ~2x per update here) and its linear epsilon over 5e4 steps;
     # the critic fixes pdqn_multipass, pdqn_double_q and paddpg_twin_critic (TrainConfig).
+    # Not DI-engine's either, measured on Moving (seed 0, 40 held-out episodes, eval seeds 0
+    # / 1; benchmarks/baseline_results.sh):
+    # * n_step 3 for both (Rainbow's n; DI-engine's nstep option, 1 in its gym_hybrid
+    #   configs): Moving's success needs the +1 of stopping in the target propagated back
+    #   through the ~20 brakes and the approach before them; one-step targets moved it one
+    #   step per target-network time constant. PADDPG-Lag at 400k: reward 1.04 / 1.21,
+    #   success 0.68 / 0.75 with n_step 3; -0.22 / -0.38, 0.17 / 0.10 with 1.
+    # * PDQN-Rco's tau 0.005 (DI-engine's hybrid DDPG, TD3) instead of its P-DQN's 0.001:
+    #   a 1000-update time constant leaves ~40 target refreshes in this budget (DI-engine
+    #   trains for millions of updates). With n_step 3 and tau 0.005 at 240k: -0.25 / -0.54,
+    #   cost 0.53 / 0.72; the previous defaults: -0.85 / -0.77, cost 1.55 / 1.45.
+    # * mc_beta 0 (no Monte-Carlo mixing): MP-DQN's beta 0.2 made both critics pessimistic
+    #   (the epsilon-greedy behaviour's returns): PDQN-Rco at 240k -0.95, success 0.03, its
+    #   greedy policy braking 66% of its steps and never reaching the target; PADDPG-Lag's
+    #   training return stayed at -1.0 to 120k steps (-0.5 without), stopped there.
+    # * greedy_fraction 0.25: a quarter of the envs act greedily so that the multiplier
+    #   follows the learned policy's cost (PDQN-Rco's greedy cost was 1.45-1.55 while its
+    #   exploring cost, ~0.8, kept lambda at 0).
     "paddpg-lag": {"replay_size": 50_000, "replay_batch_size": 32, "updates_per_step": 5 / 64,
-                   "actor_lr": 1e-3, "critic_lr": 1e-3, "tau": 0.005, "epsilon_steps": 10_000},
+                   "actor_lr": 1e-3, "critic_lr": 1e-3, "tau": 0.005, "epsilon_steps": 10_000,
+                   "mc_beta": 0.0, "n_step": 3, "greedy_fraction": 0.25},
     "pdqn-rco": {"replay_size": 1_000_000, "replay_batch_size": 128,
                  "updates_per_step": 500 / 3200, "actor_lr": 3e-4, "critic_lr": 3e-4,
-                 "tau": 0.001, "epsilon_steps": 50_000},
+                 "tau": 0.005, "epsilon_steps": 50_000, "mc_beta": 0.0, "n_step": 3,
+                 "greedy_fraction": 0.25},
 }
 """The off-policy baselines' own hyperparameters (the config's ``None`` fields), by algorithm."""
 
@@ -72,7 +92,7 @@ ALGO_TASK_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {
     # their logging period and the multiplier's update period).
     **{(algo, task): {**OFFPOLICY_DEFAULTS[algo], "total_steps": steps, "num_envs": 16,
                       "rollout_steps": 200}
-       for algo, moving_steps in (("paddpg-lag", 400_000), ("pdqn-rco", 240_000))
+       for algo, moving_steps in (("paddpg-lag", 800_000), ("pdqn-rco", 480_000))
        for task, steps in (("moving", moving_steps), ("sliding", 150_000),
                            ("hardmove", 100_000), ("parking", 100_000))},
 }
@@ -193,6 +213,21 @@ class TrainConfig:
     epsilon_steps: int | None = None
     """Off-policy: env steps over which epsilon and the noise sigma decay linearly (None:
     per-algo default; DI-engine's hybrid DDPG: 1e4, its P-DQN: 1e5, exponential)."""
+    mc_beta: float | None = None
+    """Off-policy: weight beta of the episode's Monte-Carlo return G in every critic's target,
+    ``beta G + (1 - beta) y_TD`` (Hausknecht & Stone's on-/off-policy mixing; MP-DQN's
+    n-step agents: beta 0.2 for P-DQN, 0.5 for PA-DDPG); 0 is the plain TD target (None:
+    per-algo default, :data:`OFFPOLICY_DEFAULTS`)."""
+    n_step: int | None = None
+    """Off-policy: steps of reward (and cost) summed before the critics' target bootstraps,
+    ``sum_j gamma^j r_{t+j} + gamma^n Q'(s_{t+n})`` (stopped at an episode's end; Rainbow,
+    DI-engine's ``nstep``; None: per-algo default, :data:`OFFPOLICY_DEFAULTS`)."""
+    greedy_fraction: float | None = None
+    """Off-policy: the share of the num_envs training envs that act greedily (the first
+    floor(greedy_fraction * num_envs); epsilon 0, no parameter noise; their steps go into
+    the replay buffer as every env's). With one or more the Lagrange multiplier follows
+    these envs' episodic cost, the cost of the policy being learned and evaluated, instead
+    of the epsilon-greedy behaviour's (None: per-algo default, :data:`OFFPOLICY_DEFAULTS`)."""
     noise_sigma_start: float = 0.1
     """Off-policy: initial std of the Gaussian noise on the parameters (normalised units;
     DI-engine's hybrid DDPG and P-DQN: 0.1, constant)."""
@@ -269,7 +304,7 @@ class TrainConfig:
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
         if not (self.lagrange_lr > 0 and math.isfinite(self.lagrange_lr)):
             raise ValueError(f"lagrange_lr must be finite and > 0, got {self.lagrange_lr}")
-        for name in ("replay_size", "replay_batch_size", "epsilon_steps"):
+        for name in ("replay_size", "replay_batch_size", "epsilon_steps", "n_step"):
             if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.learning_starts < 0:
@@ -279,6 +314,10 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and not (value > 0 and math.isfinite(value)):
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
+        if self.greedy_fraction is not None and not 0 <= self.greedy_fraction < 1:
+            raise ValueError(f"greedy_fraction must be in [0, 1), got {self.greedy_fraction}")
+        if self.mc_beta is not None and not 0 <= self.mc_beta <= 1:
+            raise ValueError(f"mc_beta must be in [0, 1], got {self.mc_beta}")
         if self.tau is not None and not 0 < self.tau <= 1:
             raise ValueError(f"tau must be in (0, 1], got {self.tau}")
         for name in ("epsilon_start", "epsilon_end"):

@@ -9,10 +9,14 @@
 * :func:`invert_gradients`: Hausknecht & Stone's (2016) inverting gradients for bounded
   outputs;
 * :func:`linear_schedule`, :func:`polyak_update`, :func:`td_loss` (MSE or Huber);
+* :func:`mix_monte_carlo`: the critics' mixed target ``beta G + (1 - beta) y_TD``
+  (Hausknecht & Stone's mixing of the on-policy Monte-Carlo return ``G`` into the
+  off-policy target; MP-DQN's n-step P-DQN and PA-DDPG agents), with ``G`` from the replay
+  buffer (:meth:`chpo_core.replay.ReplayBuffer.finish_episodes`, filled when an episode
+  terminates; rows without it take the TD target alone);
 * :class:`OffPolicyHyper`: the per-algorithm settings (replay size and batch, update rate,
-  learning rates, tau, exploration decay) of :data:`chpo_core.config.OFFPOLICY_DEFAULTS`
-  (DI-engine's Moving configs, which differ between its hybrid DDPG and its P-DQN) where
-  the config leaves them ``None``;
+  learning rates, tau, exploration decay, n-step, Monte-Carlo mixing, greedy envs) of
+  :data:`chpo_core.config.OFFPOLICY_DEFAULTS` where the config leaves them ``None``;
 * :class:`OffPolicyAlgorithm`: the epoch loop around an algorithm's ``explore`` and
   ``update`` (vectorised env, replay buffer, update schedule, the once-per-epoch Lagrange
   multiplier update, the ``progress.csv`` row, resumable checkpoints).
@@ -20,13 +24,19 @@
 One epoch (:meth:`OffPolicyAlgorithm.train_epoch`) is ``rollout_steps`` steps of the
 ``num_envs`` envs (``steps_per_epoch`` env steps). At every step the behaviour policy acts
 (:meth:`explore`: epsilon-greedy on the discrete action plus Gaussian noise on the
-parameters, both annealed linearly over ``epsilon_steps`` env steps), the ``N`` transitions
-go into the replay buffer with ``s' = info["final_obs"]`` (the true last observation where an
-episode ended), and once ``learning_starts`` env steps are stored the algorithm takes
-``updates_per_step`` gradient steps per env step (a fractional credit carries over). At the
-end of the epoch the multiplier ``lambda`` is updated once from the epoch's mean undiscounted
-episodic cost (:mod:`chpo_core.constraint`'s estimate, as for HPPO-Lag;
-:mod:`chpo_core.lagrange`), so the next epoch's updates use the new ``lambda``.
+parameters, both annealed linearly over ``epsilon_steps`` env steps; the first
+``floor(greedy_fraction N)`` envs act greedily, epsilon 0 and no noise), the ``N``
+transitions go into the replay buffer with ``s' = info["final_obs"]`` (the true last
+observation where an episode ended; a terminated episode's rows then get their Monte-Carlo
+returns), and once ``learning_starts`` env steps are stored the algorithm takes
+``updates_per_step`` gradient steps per env step (a fractional credit carries over) on
+minibatches of ``n_step``-step transitions. At the end of the epoch the multiplier
+``lambda`` is updated once from the mean undiscounted episodic cost
+(:mod:`chpo_core.constraint`'s estimate, as for HPPO-Lag; :mod:`chpo_core.lagrange`) of the
+greedy envs' episodes if there are any (the policy being learned and evaluated: RCPO's
+constraint is on that policy's own cost), else of every episode; the next epoch's updates
+use the new ``lambda``. ``progress.csv`` has the greedy envs' episodes in
+``charts/greedy_*``.
 """
 
 from __future__ import annotations
@@ -52,7 +62,8 @@ from chpo_core.replay import ReplayBatch, ReplayBuffer
 from chpo_core.tasks import HybridTask, HybridVectorEnv, make_task
 
 __all__ = ["HIDDEN_SIZES", "HybridAction", "ObsNormalizer", "OffPolicyAlgorithm",
-           "OffPolicyHyper", "invert_gradients", "linear_schedule", "mlp", "perturb",
+           "OffPolicyHyper", "invert_gradients", "linear_schedule", "mix_monte_carlo", "mlp",
+           "perturb",
            "polyak_update", "td_loss"]
 
 
@@ -112,6 +123,17 @@ def td_loss(q: torch.Tensor, target: torch.Tensor, huber: bool = False) -> torch
     return F.smooth_l1_loss(q, target) if huber else F.mse_loss(q, target)
 
 
+def mix_monte_carlo(td_target: torch.Tensor, mc_return: torch.Tensor, beta: float
+                    ) -> torch.Tensor:
+    """``beta G + (1 - beta) y_TD`` where the Monte-Carlo return ``G`` is known (finite),
+    ``y_TD`` elsewhere (an episode still running or truncated); ``beta = 0``: ``y_TD``."""
+    if beta == 0.0:
+        return td_target
+    known = torch.isfinite(mc_return)
+    mixed = (1.0 - beta) * td_target + beta * torch.where(known, mc_return, 0.0)
+    return torch.where(known, mixed, td_target)
+
+
 def linear_schedule(start: float, end: float, steps: int, t: int) -> float:
     """``start`` at ``t = 0``, linearly to ``end`` at ``t = steps``, then ``end``."""
     if steps <= 0 or t >= steps:
@@ -121,9 +143,16 @@ def linear_schedule(start: float, end: float, steps: int, t: int) -> float:
 
 @torch.no_grad()
 def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """``theta' <- tau theta + (1 - tau) theta'`` for every parameter (buffers copied)."""
-    for p_target, p_source in zip(target.parameters(), source.parameters(), strict=True):
-        p_target.mul_(1.0 - tau).add_(p_source, alpha=tau)
+    """``theta' <- tau theta + (1 - tau) theta'`` for every parameter (buffers copied).
+
+    One fused (``torch._foreach_*``) multiply and add over all parameters: the same
+    arithmetic per element as ``mul_`` then ``add_``, without a Python loop (measured: the
+    per-tensor loop was about a tenth of an update's time)."""
+    targets, sources = list(target.parameters()), list(source.parameters())
+    if len(targets) != len(sources):
+        raise ValueError("target and source have different parameters")
+    torch._foreach_mul_(targets, 1.0 - tau)
+    torch._foreach_add_(targets, sources, alpha=tau)
     for b_target, b_source in zip(target.buffers(), source.buffers(), strict=True):
         b_target.copy_(b_source)
 
@@ -140,6 +169,9 @@ class OffPolicyHyper(NamedTuple):
     critic_lr: float
     tau: float
     epsilon_steps: int
+    mc_beta: float
+    n_step: int
+    greedy_fraction: float
 
     @classmethod
     def from_config(cls, cfg: TrainConfig) -> OffPolicyHyper:
@@ -202,9 +234,10 @@ class OffPolicyAlgorithm:
         """The config :func:`~chpo_core.lagrange.make_multiplier` reads (the run's config)."""
         return self.config
 
-    def explore(self, obs: np.ndarray, epsilon: float, sigma: float
+    def explore(self, obs: np.ndarray, epsilon: float | np.ndarray, sigma: float | np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Behaviour actions ``(k (N,), p (N, P) in [-1, 1], stored action vector (N, D))``."""
+        """Behaviour actions ``(k (N,), p (N, P) in [-1, 1], stored action vector (N, D))``;
+        ``epsilon`` and ``sigma`` are scalars or one per row."""
         raise NotImplementedError
 
     def update(self, batch: ReplayBatch) -> dict[str, float]:
@@ -241,20 +274,32 @@ class OffPolicyAlgorithm:
         update_seconds = 0.0
         self.cost_estimator.start_epoch()
         episodes = EpisodeTally()
+        greedy_episodes = EpisodeTally()  # those of the greedy envs (if any)
+        num_greedy = self.num_greedy_envs()
         seen: list[np.ndarray] = []
         sums: dict[str, float] = {}
         count = 0
         for _ in range(cfg.rollout_steps):
             seen.append(self.obs)
-            k, p, action = self.explore(self.obs, self.epsilon(), self.noise_sigma())
+            epsilon = np.full(cfg.num_envs, self.epsilon())
+            sigma = np.full(cfg.num_envs, self.noise_sigma())
+            epsilon[:num_greedy] = sigma[:num_greedy] = 0.0  # the greedy envs
+            k, p, action = self.explore(self.obs, epsilon, sigma)
             step = self.env.step(k, p)
             info = step.info
             ended = np.flatnonzero(info["done"])
             if ended.size:
                 episodes.add(info["episode_return"][ended], info["episode_cost"][ended],
                              info["episode_length"][ended], info["success"][ended])
+                greedy = ended[ended < num_greedy]
+                greedy_episodes.add(info["episode_return"][greedy], info["episode_cost"][greedy],
+                                    info["episode_length"][greedy], info["success"][greedy])
             self.replay.add(self.obs, k, action, step.reward, step.cost, info["final_obs"],
-                            step.terminated)
+                            step.terminated, info["done"])
+            finished = np.flatnonzero(step.terminated)
+            if finished.size and self.hyper.mc_beta > 0:
+                self.replay.finish_episodes(finished, info["episode_length"][finished],
+                                            cfg.gamma)
             self.obs = step.obs
             self.global_step += cfg.num_envs
             if self.global_step < cfg.learning_starts:
@@ -263,15 +308,20 @@ class OffPolicyAlgorithm:
             t0 = time.perf_counter()
             while self.update_credit >= 1.0:
                 self.update_credit -= 1.0
-                batch = self.replay.sample(self.hyper.replay_batch_size, self.replay_rng)
+                batch = self.replay.sample(self.hyper.replay_batch_size, self.replay_rng,
+                                           self.hyper.n_step, cfg.gamma)
                 losses = self.update(batch)
                 self.updates += 1
                 for key, value in losses.items():
                     sums[key] = sums.get(key, 0.0) + value
                 count += 1
             update_seconds += time.perf_counter() - t0
-        if episodes.costs:
-            self.cost_estimator.add(np.asarray(episodes.costs))
+        # The multiplier follows the cost of the policy being learned: the greedy envs' where
+        # there are any (RCPO's constraint is on pi itself, not on its epsilon-greedy
+        # behaviour), else every episode's.
+        constrained = greedy_episodes if num_greedy else episodes
+        if constrained.costs:
+            self.cost_estimator.add(np.asarray(constrained.costs))
         self.recent_returns.extend(episodes.returns)
         self.update_normalizers(np.concatenate(seen))
         estimate = self.cost_estimator.estimate()
@@ -285,6 +335,8 @@ class OffPolicyAlgorithm:
             "charts/episodic_return": stats["episodic_return"],
             "charts/episodic_length": stats["episodic_length"],
             "charts/success_rate": stats["success_rate"],
+            **{f"charts/greedy_{key}": (float(value[0]) if key == "episodic_cost" else value)
+               for key, value in greedy_episodes.stats(len(self.cost_limits)).items()},
             "charts/epsilon": self.epsilon(),
             "charts/noise_sigma": self.noise_sigma(),
             "charts/updates": self.updates,
@@ -305,6 +357,11 @@ class OffPolicyAlgorithm:
         row["time/rollout_s"] = elapsed - update_seconds
         row["time/update_s"] = update_seconds
         return row
+
+    def num_greedy_envs(self) -> int:
+        """``floor(greedy_fraction * num_envs)`` (robust to the product's rounding)."""
+        assert self.config.num_envs is not None  # resolved
+        return math.floor(self.hyper.greedy_fraction * self.config.num_envs + 1e-9)
 
     def update_normalizers(self, obs: np.ndarray) -> None:
         """Merge the epoch's observations into every network's (and target's) normaliser,

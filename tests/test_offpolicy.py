@@ -17,7 +17,12 @@ from chpo_core.algos.pdqn_rco import PDQNRco, param_objective, rcpo_target
 from chpo_core.checkpoint import load_checkpoint
 from chpo_core.cli import main
 from chpo_core.config import LAGRANGIAN_ALGOS, TrainConfig
-from chpo_core.offpolicy import invert_gradients, linear_schedule, polyak_update
+from chpo_core.offpolicy import (
+    invert_gradients,
+    linear_schedule,
+    mix_monte_carlo,
+    polyak_update,
+)
 from chpo_core.replay import ReplayBuffer
 from chpo_core.training import TIME_COLUMNS, train
 
@@ -55,7 +60,10 @@ def test_registered_as_lagrangian_algorithms():
 @pytest.mark.parametrize(("field", "value"), [("tau", 0.0), ("tau", 1.5), ("epsilon_end", 1.2),
                                             ("updates_per_step", 0.0), ("replay_size", 0),
                                             ("learning_starts", -1), ("noise_sigma_end", -0.1),
-                                            ("rco_lagrange_lr", 0.0), ("actor_lr", math.inf)])
+                                            ("rco_lagrange_lr", 0.0), ("actor_lr", math.inf),
+                                            ("mc_beta", -0.1), ("mc_beta", 1.5),
+                                            ("n_step", 0), ("greedy_fraction", 1.0),
+                                            ("greedy_fraction", -0.5)])
 def test_bad_offpolicy_values_name_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         TrainConfig(algo="paddpg-lag", **{field: value})
@@ -127,8 +135,9 @@ def test_resume_equals_uninterrupted_run(tmp_path, algo, options):
     for net, weights in s_full["networks"].items():
         for name, value in weights.items():
             assert torch.equal(value, s_cut["networks"][net][name]), (net, name)
-    for name in ("obs", "action", "reward", "next_obs"):
-        assert torch.equal(s_full["replay"][name], s_cut["replay"][name])
+    for name in ("obs", "action", "reward", "next_obs", "mc_reward", "mc_cost"):
+        torch.testing.assert_close(s_full["replay"][name], s_cut["replay"][name], rtol=0,
+                                   atol=0, equal_nan=True)
     assert s_full["multiplier"] == s_cut["multiplier"]
     assert json.loads((tmp_path / "full" / "eval.json").read_text())["reward_mean"] == \
         json.loads((tmp_path / "cut" / "eval.json").read_text())["reward_mean"]
@@ -175,9 +184,93 @@ def test_replay_ring_sample_and_round_trip():
     other.load_state_dict(buf.state_dict())
     a = buf.sample(7, np.random.default_rng(1))
     b = other.sample(7, np.random.default_rng(1))
-    for x, y in zip(a, b, strict=True):
-        assert torch.equal(x, y)
+    for x, y in zip(a, b, strict=True):  # the Monte-Carlo returns are NaN (not finished)
+        torch.testing.assert_close(x, y, rtol=0, atol=0, equal_nan=True)
     assert a.k.dtype == torch.int64 and a.obs.shape == (7, 2) and a.cost.shape == (7, 1)
+
+
+def test_monte_carlo_returns_filled_when_an_episode_terminates():
+    # 2 envs; env 0's episode terminates after 3 steps, env 1's runs on (still unknown).
+    buf = ReplayBuffer(10, obs_dim=1, action_dim=1, num_costs=1)
+    rewards = [(1.0, 5.0), (2.0, 6.0), (3.0, 7.0)]
+    costs = [(0.0, 1.0), (1.0, 1.0), (0.0, 1.0)]
+    for t, (r, c) in enumerate(zip(rewards, costs, strict=True)):
+        buf.add(np.zeros((2, 1)), np.zeros(2), np.zeros((2, 1)), np.array(r),
+                np.array(c)[:, None], np.zeros((2, 1)), np.array([t == 2, False]))
+    buf.finish_episodes(np.array([0]), np.array([3]), gamma=0.5)
+    # env 0: G_2 = 3, G_1 = 2 + 0.5 * 3, G_0 = 1 + 0.5 * 3.5; costs 0, 1, 0.5.
+    np.testing.assert_allclose(buf.mc_reward[[0, 2, 4]], [2.75, 3.5, 3.0])
+    np.testing.assert_allclose(buf.mc_cost[[0, 2, 4], 0], [0.5, 1.0, 0.0])
+    assert np.isnan(buf.mc_reward[[1, 3, 5]]).all() and np.isnan(buf.mc_cost[[1, 3, 5]]).all()
+    # A new episode overwriting the ring clears the old returns of the rows it takes.
+    for _ in range(3):
+        buf.add(np.zeros((2, 1)), np.zeros(2), np.zeros((2, 1)), np.ones(2), np.zeros((2, 1)),
+                np.zeros((2, 1)), np.zeros(2, dtype=bool))
+    assert buf.pos == 2 and np.isnan(buf.mc_reward[[0, 1]]).all()
+    np.testing.assert_allclose(buf.mc_reward[[2, 4]], [3.5, 3.0])
+
+
+def test_training_fills_the_monte_carlo_returns_of_terminated_episodes():
+    algo = make_algorithm(tiny("pdqn-rco", "hardmove", num_envs=4, rollout_steps=60,
+                               replay_size=1000, learning_starts=10**6, mc_beta=0.3))
+    steps = []
+    step_env = algo.env.step
+
+    def recording_step(k, p, truncate=None):
+        out = step_env(k, p, truncate=truncate)
+        steps.append(out)
+        return out
+
+    algo.env.step = recording_step  # type: ignore[method-assign]
+    algo.train_epoch()
+    reward = np.stack([s.reward for s in steps])  # (T, N)
+    ended = np.stack([s.terminated for s in steps])
+    expected = np.full(reward.shape, np.nan)
+    for i in range(reward.shape[1]):
+        g = None
+        for t in reversed(range(len(reward))):
+            g = 0.0 if ended[t, i] else g
+            if g is not None:
+                g = reward[t, i] + algo.config.gamma * g
+                expected[t, i] = g
+    assert np.isnan(expected).any() and np.isfinite(expected).any()
+    np.testing.assert_allclose(algo.replay.mc_reward[:reward.size].reshape(reward.shape),
+                               expected, rtol=1e-5, atol=1e-6)
+
+
+def test_n_step_sums_follow_each_env_and_stop_at_episode_ends():
+    # 2 envs, 4 steps; env 0's episode ends (terminated) at step 1, env 1's runs on.
+    buf = ReplayBuffer(8, obs_dim=1, action_dim=1, num_costs=1)
+    for t in range(4):
+        obs = np.array([[10.0 * t], [10.0 * t + 1]], dtype=np.float32)
+        buf.add(obs, np.zeros(2), np.zeros((2, 1)), np.array([t + 1.0, 10.0 * (t + 1)]),
+                np.array([[1.0], [0.0]]), obs + 100, np.array([t == 1, False]))
+    rows = np.array([0, 2, 1, 3, 5, 7])  # env 0 at t 0, 1; env 1 at t 0, 1, 2, 3
+
+    class Fixed:
+        def integers(self, low, high, size):
+            return rows
+
+    batch = buf.sample(6, Fixed(), n_step=3, gamma=0.5)  # type: ignore[arg-type]
+    np.testing.assert_allclose(batch.reward, [1 + 0.5 * 2, 2, 10 + 10 + 7.5, 20 + 15 + 10,
+                                              30 + 20, 40])
+    np.testing.assert_allclose(batch.cost[:, 0], [1.5, 1, 0, 0, 0, 0])
+    np.testing.assert_allclose(batch.steps, [2, 1, 3, 3, 2, 1])
+    np.testing.assert_allclose(batch.next_obs[:, 0], [110, 110, 121, 131, 131, 131])
+    np.testing.assert_allclose(batch.terminated, [1, 1, 0, 0, 0, 0])
+    one = buf.sample(6, Fixed())  # type: ignore[arg-type]
+    np.testing.assert_allclose(one.reward, buf.reward[rows])
+    np.testing.assert_allclose(one.steps, np.ones(6))
+    with pytest.raises(ValueError, match="gamma"):
+        buf.sample(6, Fixed(), n_step=3)  # type: ignore[arg-type]
+
+
+def test_mixed_target_uses_the_monte_carlo_return_where_known():
+    td = torch.tensor([1.0, 2.0, 3.0])
+    mc = torch.tensor([3.0, float("nan"), -1.0])
+    torch.testing.assert_close(mix_monte_carlo(td, mc, 0.25),
+                               torch.tensor([1.5, 2.0, 2.0]))
+    assert torch.equal(mix_monte_carlo(td, mc, 0.0), td)
 
 
 # -- the pieces, hand-computed -------------------------------------------------------------------
@@ -230,8 +323,9 @@ def test_paddpg_actor_loss_weighs_the_cost_critic_by_lambda():
                   0.5), torch.tensor([2.0, 1.0]))
 
 
-def filled(algo: str, lam: float):
-    algo_obj = make_algorithm(tiny(algo, "hardmove", learning_starts=10_000, rollout_steps=32))
+def filled(algo: str, lam: float, **overrides):
+    algo_obj = make_algorithm(tiny(algo, "hardmove", learning_starts=10_000, rollout_steps=32,
+                                   **overrides))
     algo_obj.train_epoch()  # fills the replay buffer, no update yet
     assert algo_obj.updates == 0
     algo_obj.multiplier.lam[:] = lam
@@ -252,7 +346,7 @@ def test_paddpg_update_uses_the_current_multiplier(lam):
 
 
 def test_pdqn_update_uses_the_current_multiplier():
-    algo, batch = filled("pdqn-rco", 0.75)
+    algo, batch = filled("pdqn-rco", 0.75, mc_beta=0.0)
     with torch.no_grad():
         target = algo.model_target
         next_x = target.params(batch.next_obs).clamp(-1, 1)
@@ -264,6 +358,46 @@ def test_pdqn_update_uses_the_current_multiplier():
     assert losses["losses/value_reward"] == pytest.approx(float(((q - y) ** 2).mean()), rel=1e-5)
     assert losses["losses/penalised_reward_mean"] == pytest.approx(
         float((batch.reward - 0.75 * batch.cost[:, 0]).mean()), rel=1e-5)
+
+
+def test_pdqn_target_mixes_the_penalised_monte_carlo_return():
+    algo, batch = filled("pdqn-rco", 0.75, mc_beta=0.4)
+    known = torch.isfinite(batch.mc_reward)
+    assert known.any() and not known.all()  # episodes finished and one still running
+    with torch.no_grad():
+        target = algo.model_target
+        next_x = target.params(batch.next_obs).clamp(-1, 1)
+        next_q = target.q_values(batch.next_obs, next_x).max(dim=1).values
+        y = (batch.reward - 0.75 * batch.cost[:, 0]
+             + algo.config.gamma * (1 - batch.terminated) * next_q)
+        g = batch.mc_reward - 0.75 * batch.mc_cost[:, 0]
+        y = torch.where(known, 0.6 * y + 0.4 * g, y)
+        q = algo.model.q_values(batch.obs, batch.action).gather(1, batch.k[:, None]).squeeze(1)
+    loss = algo.update(batch)["losses/value_reward"]
+    assert loss == pytest.approx(float(((q - y) ** 2).mean()), rel=1e-5)
+
+
+def test_paddpg_critic_targets_mix_the_monte_carlo_returns():
+    algo, batch = filled("paddpg-lag", 0.0, mc_beta=0.4)
+    known = torch.isfinite(batch.mc_reward)
+    assert known.any() and not known.all()
+    with torch.no_grad():
+        next_a = algo.model_target(batch.next_obs).clamp(-1, 1)
+        next_q = torch.minimum(algo.critic_reward_target(batch.next_obs, next_a),
+                               algo.critic_reward2_target(batch.next_obs, next_a)).squeeze(-1)
+        next_c = algo.critic_costs_target(batch.next_obs, next_a)[:, 0]
+        live = algo.config.gamma * (1 - batch.terminated)
+        y_r = torch.where(known, 0.6 * (batch.reward + live * next_q) + 0.4 * batch.mc_reward,
+                          batch.reward + live * next_q)
+        y_c = torch.where(known, 0.6 * (batch.cost[:, 0] + live * next_c)
+                          + 0.4 * batch.mc_cost[:, 0], batch.cost[:, 0] + live * next_c)
+        q_r = algo.critic_reward(batch.obs, batch.action).squeeze(-1)
+        q_c = algo.critic_costs(batch.obs, batch.action)[:, 0]
+    losses = algo.update(batch)
+    assert losses["losses/value_reward"] == pytest.approx(float(((q_r - y_r) ** 2).mean()),
+                                                          rel=1e-5)
+    assert losses["losses/value_cost"] == pytest.approx(float(((q_c - y_c) ** 2).mean()),
+                                                        rel=1e-5)
 
 
 def test_pdqn_rco_multiplier_has_its_own_learning_rate():
@@ -305,6 +439,46 @@ def test_exploration_follows_the_schedule(algo):
     assert algo_obj.noise_sigma() == pytest.approx(
         0.5 * (config.noise_sigma_start + config.noise_sigma_end))
     assert dataclasses.asdict(config)["epsilon_steps"] == 100
+
+
+@pytest.mark.parametrize("algo", OFF_POLICY)
+def test_greedy_envs_act_greedily_and_drive_the_multiplier(algo):
+    # Epsilon stays 1: every env but the greedy ones acts uniformly at random.
+    config = tiny(algo, "hardmove", num_envs=4, rollout_steps=40, greedy_fraction=0.5,
+                  epsilon_start=1.0, epsilon_end=1.0, learning_starts=10**6, replay_size=1000)
+    algo_obj = make_algorithm(config)
+    assert algo_obj.num_greedy_envs() == 2
+    seen = []
+    explore = algo_obj.explore
+
+    def recording_explore(obs, epsilon, sigma):
+        out = explore(obs, epsilon, sigma)
+        seen.append((epsilon, sigma, out, algo_obj.actor.act(obs[:2])))  # the acting policy
+        return out
+
+    algo_obj.explore = recording_explore  # type: ignore[method-assign]
+    ended_envs = []
+    step_env = algo_obj.env.step
+
+    def recording_step(k, p, truncate=None):
+        out = step_env(k, p, truncate=truncate)
+        ended_envs.extend(np.flatnonzero(out.info["done"]).tolist())
+        return out
+
+    algo_obj.env.step = recording_step  # type: ignore[method-assign]
+    row = algo_obj.train_epoch()
+    for epsilon, sigma, (k, p, _), greedy in seen:
+        np.testing.assert_array_equal(epsilon, [0, 0, 1, 1])
+        np.testing.assert_array_equal(sigma, [0, 0, sigma[2], sigma[3]])
+        np.testing.assert_array_equal(k[:2], greedy.k)
+        np.testing.assert_allclose(p[:2], greedy.p, rtol=1e-5, atol=1e-7)  # batch-size ulps
+    greedy_count = sum(e < 2 for e in ended_envs)
+    assert 0 < greedy_count < len(ended_envs)
+    assert row["charts/greedy_episodes"] == greedy_count
+    assert row["charts/episodes"] == len(ended_envs)
+    # The multiplier's estimate saw the greedy envs' episodes only.
+    assert row["switch/estimate_episodes"] == min(greedy_count, config.cost_window)
+    assert len(algo_obj.cost_estimator.epoch) == greedy_count
 
 
 def test_pdqn_multipass_q_sees_only_the_parameters_of_its_action():

@@ -15,6 +15,12 @@ One gradient step (:meth:`PADDPGLag.update`, on a replay minibatch):
    from the minimum of the two target critics (without it the critic's value crept upward
    on Moving while the returns did not follow; with it it learned further, see the field's
    docstring). The cost critic stays single (a minimum would under-estimate the cost).
+   With ``n_step`` (default 3) ``r`` and ``c`` are the discounted sums over the next ``j <=
+   n`` steps of the env and the bootstrap is ``gamma^j Q'(s_{t+j}, mu'(s_{t+j}))``
+   (:meth:`~chpo_core.replay.ReplayBuffer.sample`; stopped at an episode's end).
+   ``mc_beta > 0`` (off by default): both targets are mixed with the episode's Monte-Carlo
+   returns, ``beta G + (1 - beta) y`` (:func:`~chpo_core.offpolicy.mix_monte_carlo`;
+   Hausknecht & Stone's mixing, MP-DQN's ``PADDPGAgent``), where the episode has terminated.
 2. Actor: the objective ``J = (Q_r - lambda . Q_c) / (1 + sum lambda)`` at ``a = mu(s)``,
    i.e. the loss ``(-Q_r + lambda . Q_c) / (1 + sum lambda)`` (:func:`actor_loss`; the
    division keeps the step size comparable across lambda, as HPPO-Lag's advantage mix).
@@ -24,7 +30,9 @@ One gradient step (:meth:`PADDPGLag.update`, on a replay minibatch):
 3. Polyak averaging of the three target networks with ``tau``.
 
 ``lambda >= 0`` is updated once per epoch from the epoch's mean undiscounted episodic cost
-(:mod:`chpo_core.offpolicy`, :mod:`chpo_core.lagrange`: Adam with ``lagrange_lr`` or PID).
+(:mod:`chpo_core.offpolicy`, :mod:`chpo_core.lagrange`: Adam with ``lagrange_lr`` or PID) of
+the greedy envs (``greedy_fraction``, default a quarter of them: the deterministic actor
+that is evaluated), or of every env with ``greedy_fraction 0``.
 
 Exploration (:meth:`PADDPGLag.explore`): with probability epsilon the step is uniformly
 random (scores and parameters drawn uniformly in ``[-1, 1]``, so the argmax is a uniformly
@@ -55,6 +63,7 @@ from chpo_core.offpolicy import (
     ObsNormalizer,
     OffPolicyAlgorithm,
     invert_gradients,
+    mix_monte_carlo,
     mlp,
     perturb,
     polyak_update,
@@ -122,9 +131,9 @@ class Critic(nn.Module):
 
 # -- losses (pure) ---------------------------------------------------------------------------------
 def td_target(reward: torch.Tensor, next_q: torch.Tensor, terminated: torch.Tensor,
-              gamma: float) -> torch.Tensor:
+              gamma: float | torch.Tensor) -> torch.Tensor:
     """``r + gamma (1 - terminated) Q'(s', mu'(s'))`` (``reward`` may be ``(B,)`` or ``(B, m)``
-    with ``terminated`` shaped to broadcast)."""
+    with ``terminated`` and a per-row ``gamma`` (n-step: ``gamma^j``) shaped to broadcast)."""
     return reward + gamma * (1.0 - terminated) * next_q
 
 
@@ -158,20 +167,22 @@ class PADDPGLag(OffPolicyAlgorithm):
         self.critic_costs_target = copy.deepcopy(self.critic_costs)
         self.critic_reward2_target = copy.deepcopy(self.critic_reward2)
         self.actor_optimizer = torch.optim.Adam(self.model.parameters(),
-                                                lr=self.hyper.actor_lr)
+                                                lr=self.hyper.actor_lr, foreach=True)
         critic_params = [*self.critic_reward.parameters(), *self.critic_costs.parameters()]
         if self.critic_reward2 is not None:
             critic_params += list(self.critic_reward2.parameters())
-        self.critic_optimizer = torch.optim.Adam(critic_params, lr=self.hyper.critic_lr)
+        self.critic_optimizer = torch.optim.Adam(critic_params, lr=self.hyper.critic_lr,
+                                                 foreach=True)
 
     # -- acting ------------------------------------------------------------------------------------
-    def explore(self, obs: np.ndarray, epsilon: float, sigma: float
+    def explore(self, obs: np.ndarray, epsilon: float | np.ndarray, sigma: float | np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         rng, n = self.explore_rng, len(obs)
         with torch.no_grad():
             out = self.model(torch.as_tensor(obs)).clamp(-1.0, 1.0).numpy()
         scores, params = out[:, :self.num_discrete], out[:, self.num_discrete:]
-        params = np.clip(params + sigma * rng.standard_normal(params.shape), -1.0, 1.0)
+        noise = np.reshape(sigma, (-1, 1)) * rng.standard_normal(params.shape)
+        params = np.clip(params + noise, -1.0, 1.0)
         random = rng.random(n) < epsilon
         scores = np.where(random[:, None], rng.uniform(-1.0, 1.0, scores.shape), scores)
         params = np.where(random[:, None], rng.uniform(-1.0, 1.0, params.shape), params)
@@ -190,8 +201,13 @@ class PADDPGLag(OffPolicyAlgorithm):
                 next_q_r = torch.minimum(
                     next_q_r, self.critic_reward2_target(batch.next_obs, next_action).squeeze(-1))
             next_q_c = self.critic_costs_target(batch.next_obs, next_action)
-            y_r = td_target(batch.reward, next_q_r, batch.terminated, cfg.gamma)
-            y_c = td_target(batch.cost, next_q_c, batch.terminated[:, None], cfg.gamma)
+            discount = cfg.gamma ** batch.steps  # gamma^j after j summed steps (n_step)
+            y_r = td_target(batch.reward, next_q_r, batch.terminated, discount)
+            y_c = td_target(batch.cost, next_q_c, batch.terminated[:, None],
+                            discount[:, None])
+            beta = self.hyper.mc_beta
+            y_r = mix_monte_carlo(y_r, batch.mc_reward, beta)
+            y_c = mix_monte_carlo(y_c, batch.mc_cost, beta)
         q_r = self.critic_reward(batch.obs, batch.action).squeeze(-1)
         q_c = self.critic_costs(batch.obs, batch.action)
         loss_reward_critic = td_loss(q_r, y_r, cfg.huber_loss)

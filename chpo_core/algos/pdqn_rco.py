@@ -26,16 +26,25 @@ One gradient step (:meth:`PDQNRco.update`):
    ``'``; ``x'`` clipped to ``[-1, 1]``) with the double-Q choice ``k* = argmax_k' Q(s', k',
    x(s'))`` of the online networks (``pdqn_double_q``, the default; off: ``max_k' Q'``);
    MSE (``huber_loss``: Huber) on ``Q(s, k, x)`` of the stored ``k`` and executed
-   parameters ``x``.
+   parameters ``x``. With ``n_step`` (default 3) ``r - lambda . c`` is the discounted sum
+   over the next ``j <= n`` steps and the bootstrap ``gamma^j Q'(s_{t+j}, ...)``
+   (:meth:`~chpo_core.replay.ReplayBuffer.sample`; stopped at an episode's end).
+   ``mc_beta > 0`` (off by default): ``y`` is mixed with the episode's penalised
+   Monte-Carlo return, ``beta (G_r - lambda . G_c) + (1 - beta) y``
+   (:func:`~chpo_core.offpolicy.mix_monte_carlo`; MP-DQN's ``PDQNNStepAgent``, beta 0.2),
+   where the episode has terminated.
 2. Parameter network: ascend ``mean_s sum_k Q(s, k, x(s))`` through inverting gradients.
 3. Polyak averaging of both target networks with ``tau``.
 
-``lambda >= 0`` (RCPO's multiplier) is updated once per epoch from the epoch's mean
-undiscounted episodic cost against the limit (raised while it is over the limit, lowered,
-never below 0, while under; :mod:`chpo_core.lagrange`), with its own small Adam learning
-rate ``rco_lagrange_lr`` (RCPO's multiplier moves on a slower timescale than the policy;
-``lagrange_method pid`` uses the PID gains instead). Within an epoch lambda is constant, so
-the Q targets of one epoch are for one penalised reward.
+``lambda >= 0`` (RCPO's multiplier) is updated once per epoch from the mean undiscounted
+episodic cost of the greedy envs (``greedy_fraction``, default a quarter of the envs act
+with epsilon 0 and no noise: RCPO's constraint is on the policy being learned, here the
+greedy ``argmax_k Q``, which is what is evaluated; the epsilon-greedy behaviour's cost can
+be far from it, measured 0.8 against 1.45) against the limit (raised while it is over the
+limit, lowered, never below 0, while under; :mod:`chpo_core.lagrange`), with its own small
+Adam learning rate ``rco_lagrange_lr`` (RCPO's multiplier moves on a slower timescale than
+the policy; ``lagrange_method pid`` uses the PID gains instead). Within an epoch lambda is
+constant, so the Q targets of one epoch are for one penalised reward.
 
 Exploration (:meth:`PDQNRco.explore`): with probability epsilon a uniformly random ``k``
 with uniformly random parameters (MP-DQN), otherwise the greedy ``k`` with ``x(s)`` plus
@@ -61,6 +70,7 @@ from chpo_core.offpolicy import (
     ObsNormalizer,
     OffPolicyAlgorithm,
     invert_gradients,
+    mix_monte_carlo,
     mlp,
     perturb,
     polyak_update,
@@ -141,8 +151,8 @@ class PDQNActor(nn.Module):
 
 # -- losses (pure) ---------------------------------------------------------------------------------
 def rcpo_target(reward: torch.Tensor, cost: torch.Tensor, lam: torch.Tensor,
-                next_q_max: torch.Tensor, terminated: torch.Tensor, gamma: float
-                ) -> torch.Tensor:
+                next_q_max: torch.Tensor, terminated: torch.Tensor,
+                gamma: float | torch.Tensor) -> torch.Tensor:
     """``r - lambda . c + gamma (1 - terminated) max_k' Q'(s', k', x'(s'))``:
     ``reward (B,)``, ``cost (B, m)``, ``lam (m,)``, ``next_q_max (B,)``, ``terminated (B,)``."""
     return reward - cost @ lam + gamma * (1.0 - terminated) * next_q_max
@@ -169,21 +179,21 @@ class PDQNRco(OffPolicyAlgorithm):
                                param_mask=spec.param_mask if cfg.pdqn_multipass else None)
         self.model_target = copy.deepcopy(self.model)
         self.q_optimizer = torch.optim.Adam(self.model.q_net.parameters(),
-                                            lr=self.hyper.critic_lr)
+                                            lr=self.hyper.critic_lr, foreach=True)
         self.param_optimizer = torch.optim.Adam(self.model.param_net.parameters(),
-                                                lr=self.hyper.actor_lr)
+                                                lr=self.hyper.actor_lr, foreach=True)
 
     def multiplier_config(self) -> Any:
         # RCPO's multiplier has its own (slow) learning rate.
         return dataclasses.replace(self.config, lagrange_lr=self.config.rco_lagrange_lr)
 
     # -- acting ------------------------------------------------------------------------------------
-    def explore(self, obs: np.ndarray, epsilon: float, sigma: float
+    def explore(self, obs: np.ndarray, epsilon: float | np.ndarray, sigma: float | np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         rng, n = self.explore_rng, len(obs)
         k_t, x_t = self.model.greedy(torch.as_tensor(obs))
         k, x = k_t.numpy().astype(np.int64), x_t.numpy()
-        x = np.clip(x + sigma * rng.standard_normal(x.shape), -1.0, 1.0)
+        x = np.clip(x + np.reshape(sigma, (-1, 1)) * rng.standard_normal(x.shape), -1.0, 1.0)
         random = rng.random(n) < epsilon
         k = np.where(random, rng.integers(0, self.num_discrete, n), k)
         x = np.where(random[:, None], rng.uniform(-1.0, 1.0, x.shape), x).astype(np.float32)
@@ -203,8 +213,11 @@ class PDQNRco(OffPolicyAlgorithm):
                 next_q_max = next_q.gather(1, next_k[:, None]).squeeze(1)
             else:
                 next_q_max = next_q.max(dim=1).values
+            discount = cfg.gamma ** batch.steps  # gamma^j after j summed steps (n_step)
             y = rcpo_target(batch.reward, batch.cost, lam, next_q_max, batch.terminated,
-                            cfg.gamma)
+                            discount)
+            # The penalised Monte-Carlo return G_r - lambda . G_c (NaN where unknown).
+            y = mix_monte_carlo(y, batch.mc_reward - batch.mc_cost @ lam, self.hyper.mc_beta)
         q = model.q_values(batch.obs, batch.action).gather(1, batch.k[:, None]).squeeze(1)
         loss_q = td_loss(q, y, cfg.huber_loss)
         self.q_optimizer.zero_grad(set_to_none=True)
