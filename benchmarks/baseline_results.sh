@@ -1,23 +1,29 @@
 #!/usr/bin/env bash
 # The off-policy baselines on Moving (cost limit 1, seed 0, default budgets and per-algorithm
 # hyperparameters from chpo_core.config.OFFPOLICY_DEFAULTS / ALGO_TASK_DEFAULTS), one torch
-# thread each, then the held-out evaluation (40 episodes, eval seed 1). Run from the
-# repository root:
+# thread each, then the held-out evaluations (40 episodes; eval seed 0 is the run's own
+# eval.json, the README's table; eval seed 1 in heldout.json). Run from the repository root,
+# one training at a time:
 #   bash benchmarks/baseline_results.sh
 #
-# Results (Moving, 4 zones, limit 1; random policy -1.32, scripted 1.9):
-#   algo        reward          cost           success  steps  train time  final lambda
-#   paddpg-lag  -0.376 +- 0.707  0.150 +- 0.477  0.10    400k   333 s       0.0
-#   pdqn-rco    -0.769 +- 0.661  1.450 +- 1.731  0.00    240k   1459 s      0.0
-# (train time: time/elapsed, on the shared 2-core machine; PDQN-Rco ran beside three other
-# trainings.) For comparison, PADDPG-Lag with one critic (--no-paddpg-twin-critic, the
-# previous default): -0.709 +- 0.666, cost 0.30, success 0.025 at 400k; the previous shared
-# settings (before OFFPOLICY_DEFAULTS): PDQN-Rco -1.08 at 150k, PADDPG-Lag ~-1.0 at 128k.
+# Results (Moving, 4 zones, limit 1, seed 0; random policy -1.32, scripted 1.9, CHPO 1.24;
+# train time: time/elapsed with one torch thread, the 2-core machine shared with other work):
+#   algo        steps  train   eval seed  reward          cost            success  lambda
+#   paddpg-lag  800k   560 s   0          1.190 +- 1.027  0.150 +- 0.357  0.75     0.0
+#                              1          1.448 +- 0.804  0.200 +- 0.458  0.85
+#   pdqn-rco    480k   733 s   0         -0.466 +- 0.804  0.325 +- 0.608  0.075    0.0
+#                              1         -0.282 +- 0.801  0.200 +- 0.400  0.10
+# Before n-step targets, PDQN-Rco's tau 0.005 and the greedy envs (commit 67054e5): PADDPG-Lag
+# -0.22 / -0.38 (eval seeds 0 / 1) at 400k, PDQN-Rco -0.85 / -0.77 at cost 1.55 / 1.45 at
+# 240k. The measurements behind each default are in chpo_core/config.py (OFFPOLICY_DEFAULTS).
+# A binding limit (PDQN-Rco, --cost-limit 0.1 --total-steps 240000): lambda rises from 0 to
+# 0.47, held-out cost 0.23 / 0.15, reward -0.82 / -0.60.
 set -euo pipefail
 CHPO=${CHPO:-.venv/bin/chpo}
 for algo in paddpg-lag pdqn-rco; do
   out=runs/moving_${algo}
   nice -n 5 "$CHPO" train --task moving --algo "$algo" --cost-limit 1.0 --seed 0 \
     --torch-threads 1 --no-progress --out "$out"
+  "$CHPO" eval --run "$out" --episodes 40 --seed 0 --json "$out/heldout_seed0.json"
   "$CHPO" eval --run "$out" --episodes 40 --seed 1 --json "$out/heldout.json"
 done

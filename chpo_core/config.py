@@ -70,9 +70,15 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
     #   (the epsilon-greedy behaviour's returns): PDQN-Rco at 240k -0.95, success 0.03, its
     #   greedy policy braking 66% of its steps and never reaching the target; PADDPG-Lag's
     #   training return stayed at -1.0 to 120k steps (-0.5 without), stopped there.
+    # * Kept for PDQN-Rco, measured no better at 240k (eval seeds 0 / 1): MP-DQN's learning
+    #   rates (Q 1e-3, parameters 1e-4): -0.42 / -0.48, cost 1.08 / 0.88; a 50k replay
+    #   (DI-engine's hybrid DDPG): -0.82 / -0.77.
     # * greedy_fraction 0.25: a quarter of the envs act greedily so that the multiplier
     #   follows the learned policy's cost (PDQN-Rco's greedy cost was 1.45-1.55 while its
-    #   exploring cost, ~0.8, kept lambda at 0).
+    #   exploring cost, ~0.8, kept lambda at 0); 4 of 16 envs give ~5 greedy episodes per
+    #   epoch (the estimate then averages the last 20, constraint.py). At limit 1 both stay
+    #   under it (lambda 0); PDQN-Rco at limit 0.1, 240k: lambda 0 -> 0.47, held-out cost
+    #   0.23 / 0.15.
     "paddpg-lag": {"replay_size": 50_000, "replay_batch_size": 32, "updates_per_step": 5 / 64,
                    "actor_lr": 1e-3, "critic_lr": 1e-3, "tau": 0.005, "epsilon_steps": 10_000,
                    "mc_beta": 0.0, "n_step": 3, "greedy_fraction": 0.25},
@@ -84,10 +90,11 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
 """The off-policy baselines' own hyperparameters (the config's ``None`` fields), by algorithm."""
 
 ALGO_TASK_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {
-    # Off-policy budgets: chosen to finish in at most ~30 minutes with one torch thread on this
-    # 2-core machine (benchmarks/baseline_results.sh). Moving: PADDPG-Lag 400k steps (31k
-    # updates: 6 min when the machine was quiet, 20 min sharing it with four trainings),
-    # PDQN-Rco 240k (37k three-pass updates: 24 min shared); both still improved at 150k.
+    # Off-policy budgets: chosen to finish in at most ~15 minutes alone with one torch thread
+    # on this 2-core machine (benchmarks/baseline_results.sh). Moving: PADDPG-Lag 800k steps
+    # (62k updates, 9.3 min; its training success was still rising at 400k: 0.57, and at
+    # 800k it is 0.68-0.85), PDQN-Rco 480k (75k three-pass updates, ~14 min; 240k gave the
+    # same held-out reward within noise, -0.25 / -0.54 against -0.47 / -0.28 at 480k).
     # They collect with 16 envs x 200 steps per epoch on every task (an epoch is only
     # their logging period and the multiplier's update period).
     **{(algo, task): {**OFFPOLICY_DEFAULTS[algo], "total_steps": steps, "num_envs": 16,

@@ -143,16 +143,9 @@ def linear_schedule(start: float, end: float, steps: int, t: int) -> float:
 
 @torch.no_grad()
 def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """``theta' <- tau theta + (1 - tau) theta'`` for every parameter (buffers copied).
-
-    One fused (``torch._foreach_*``) multiply and add over all parameters: the same
-    arithmetic per element as ``mul_`` then ``add_``, without a Python loop (measured: the
-    per-tensor loop was about a tenth of an update's time)."""
-    targets, sources = list(target.parameters()), list(source.parameters())
-    if len(targets) != len(sources):
-        raise ValueError("target and source have different parameters")
-    torch._foreach_mul_(targets, 1.0 - tau)
-    torch._foreach_add_(targets, sources, alpha=tau)
+    """``theta' <- tau theta + (1 - tau) theta'`` for every parameter (buffers copied)."""
+    for p_target, p_source in zip(target.parameters(), source.parameters(), strict=True):
+        p_target.mul_(1.0 - tau).add_(p_source, alpha=tau)
     for b_target, b_source in zip(target.buffers(), source.buffers(), strict=True):
         b_target.copy_(b_source)
 

@@ -178,6 +178,7 @@ class PDQNRco(OffPolicyAlgorithm):
                                explore_sigma=cfg.noise_sigma_end,
                                param_mask=spec.param_mask if cfg.pdqn_multipass else None)
         self.model_target = copy.deepcopy(self.model)
+        # foreach: Adam's fused multi-tensor step (faster here, chpo_core.algos.paddpg_lag).
         self.q_optimizer = torch.optim.Adam(self.model.q_net.parameters(),
                                             lr=self.hyper.critic_lr, foreach=True)
         self.param_optimizer = torch.optim.Adam(self.model.param_net.parameters(),
