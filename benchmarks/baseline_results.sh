@@ -11,13 +11,13 @@
 #   algo        steps  train   eval seed  reward          cost            success  lambda
 #   paddpg-lag  800k   560 s   0          1.190 +- 1.027  0.150 +- 0.357  0.75     0.0
 #                              1          1.448 +- 0.804  0.200 +- 0.458  0.85
-#   pdqn-rco    480k   733 s   0         -0.466 +- 0.804  0.325 +- 0.608  0.075    0.0
-#                              1         -0.282 +- 0.801  0.200 +- 0.400  0.10
-# Before n-step targets, PDQN-Rco's tau 0.005 and the greedy envs (commit 67054e5): PADDPG-Lag
+#   pdqn-rco    480k   720 s   0         -0.190 +- 0.782  0.675 +- 1.191  0.125    0.0
+#                              1         -0.244 +- 0.790  0.925 +- 1.929  0.125
+# Before n-step targets and the greedy envs (commit 67054e5): PADDPG-Lag
 # -0.22 / -0.38 (eval seeds 0 / 1) at 400k, PDQN-Rco -0.85 / -0.77 at cost 1.55 / 1.45 at
 # 240k. The measurements behind each default are in chpo_core/config.py (OFFPOLICY_DEFAULTS).
-# A binding limit (PDQN-Rco, --cost-limit 0.1 --total-steps 240000): lambda rises from 0 to
-# 0.47, held-out cost 0.23 / 0.15, reward -0.82 / -0.60.
+# A binding limit (PDQN-Rco, --cost-limit 0.1 --total-steps 240000 --tau 0.005): lambda rises
+# from 0 to 0.47, held-out cost 0.23 / 0.15, reward -0.82 / -0.60.
 set -euo pipefail
 CHPO=${CHPO:-.venv/bin/chpo}
 for algo in paddpg-lag pdqn-rco; do

@@ -62,10 +62,13 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
     #   through the ~20 brakes and the approach before them; one-step targets moved it one
     #   step per target-network time constant. PADDPG-Lag at 400k: reward 1.04 / 1.21,
     #   success 0.68 / 0.75 with n_step 3; -0.22 / -0.38, 0.17 / 0.10 with 1.
-    # * PDQN-Rco's tau 0.005 (DI-engine's hybrid DDPG, TD3) instead of its P-DQN's 0.001:
-    #   a 1000-update time constant leaves ~40 target refreshes in this budget (DI-engine
-    #   trains for millions of updates). With n_step 3 and tau 0.005 at 240k: -0.25 / -0.54,
-    #   cost 0.53 / 0.72; the previous defaults: -0.85 / -0.77, cost 1.55 / 1.45.
+    # * PDQN-Rco keeps DI-engine's tau 0.001. Tried 0.005 (its hybrid DDPG's, TD3's), on
+    #   the argument that a 1000-update time constant leaves only ~40 target refreshes in
+    #   this budget: at 240k with n_step 3 it made no measurable difference (-0.25 / -0.54,
+    #   cost 0.53 / 0.72, against -0.40 / -0.51, cost 0.53 / 0.50 with 0.001), and with
+    #   one-step targets it made the critic over-estimate (mean Q 1.3-1.5 where the returns
+    #   are about -0.7; -0.77 / -0.70). n_step 3 is what helped: the previous defaults (n_step
+    #   1, tau 0.001) gave -0.85 / -0.77 at cost 1.55 / 1.45.
     # * mc_beta 0 (no Monte-Carlo mixing): MP-DQN's beta 0.2 made both critics pessimistic
     #   (the epsilon-greedy behaviour's returns): PDQN-Rco at 240k -0.95, success 0.03, its
     #   greedy policy braking 66% of its steps and never reaching the target; PADDPG-Lag's
@@ -77,14 +80,14 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
     #   follows the learned policy's cost (PDQN-Rco's greedy cost was 1.45-1.55 while its
     #   exploring cost, ~0.8, kept lambda at 0); 4 of 16 envs give ~5 greedy episodes per
     #   epoch (the estimate then averages the last 20, constraint.py). At limit 1 both stay
-    #   under it (lambda 0); PDQN-Rco at limit 0.1, 240k: lambda 0 -> 0.47, held-out cost
-    #   0.23 / 0.15.
+    #   under it (lambda 0); PDQN-Rco at limit 0.1, 240k (with tau 0.005): lambda 0 -> 0.47,
+    #   held-out cost 0.23 / 0.15.
     "paddpg-lag": {"replay_size": 50_000, "replay_batch_size": 32, "updates_per_step": 5 / 64,
                    "actor_lr": 1e-3, "critic_lr": 1e-3, "tau": 0.005, "epsilon_steps": 10_000,
                    "mc_beta": 0.0, "n_step": 3, "greedy_fraction": 0.25},
     "pdqn-rco": {"replay_size": 1_000_000, "replay_batch_size": 128,
                  "updates_per_step": 500 / 3200, "actor_lr": 3e-4, "critic_lr": 3e-4,
-                 "tau": 0.005, "epsilon_steps": 50_000, "mc_beta": 0.0, "n_step": 3,
+                 "tau": 0.001, "epsilon_steps": 50_000, "mc_beta": 0.0, "n_step": 3,
                  "greedy_fraction": 0.25},
 }
 """The off-policy baselines' own hyperparameters (the config's ``None`` fields), by algorithm."""
@@ -92,9 +95,9 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
 ALGO_TASK_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {
     # Off-policy budgets: chosen to finish in at most ~15 minutes alone with one torch thread
     # on this 2-core machine (benchmarks/baseline_results.sh). Moving: PADDPG-Lag 800k steps
-    # (62k updates, 9.3 min; its training success was still rising at 400k: 0.57, and at
-    # 800k it is 0.68-0.85), PDQN-Rco 480k (75k three-pass updates, ~14 min; 240k gave the
-    # same held-out reward within noise, -0.25 / -0.54 against -0.47 / -0.28 at 480k).
+    # (62k updates, 9.3 min; its training success was still rising at 400k: 0.57; held-out
+    # 1.19 / 1.45 at 800k against 1.04 / 1.21 at 400k, that one without greedy envs), PDQN-Rco 480k (75k three-pass
+    # updates, 12 min; -0.19 / -0.24 against -0.40 / -0.51 at 240k).
     # They collect with 16 envs x 200 steps per epoch on every task (an epoch is only
     # their logging period and the multiplier's update period).
     **{(algo, task): {**OFFPOLICY_DEFAULTS[algo], "total_steps": steps, "num_envs": 16,
@@ -250,8 +253,9 @@ class TrainConfig:
     """PADDPG-Lag: clipped double-Q (Fujimoto et al. 2018, TD3): two reward critics, the TD
     target from the minimum of their targets; the actor follows the first (False: one
     critic, Hausknecht & Stone and DI-engine). On by default: measured on Moving at 400k
-    steps, seed 0: held-out reward -0.38, success 0.10 with it, -0.71, 0.025 without; the
-    mean Q stayed near -0.15 with it and crept to 0.3 without (benchmarks/baseline_results.sh)."""
+    steps, seed 0, with one-step targets (n_step 1, the defaults then): held-out reward
+    -0.38, success 0.10 with it, -0.71, 0.025 without; the mean Q stayed near -0.15 with it
+    and crept to 0.3 without (benchmarks/baseline_results.sh)."""
     pdqn_multipass: bool = True
     """PDQN-Rco: MP-DQN's multi-pass Q (Bester et al. 2019): ``Q(s, k, .)`` sees only the
     parameters the task's ``param_mask[k]`` marks (one pass per ``k``, the others zeroed;
