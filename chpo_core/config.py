@@ -96,8 +96,9 @@ ALGO_TASK_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {
     # Off-policy budgets: chosen to finish in at most ~15 minutes alone with one torch thread
     # on this 2-core machine (benchmarks/baseline_results.sh). Moving: PADDPG-Lag 800k steps
     # (62k updates, 9.3 min; its training success was still rising at 400k: 0.57; held-out
-    # 1.19 / 1.45 at 800k against 1.04 / 1.21 at 400k, that one without greedy envs), PDQN-Rco 480k (75k three-pass
-    # updates, 12 min; -0.19 / -0.24 against -0.40 / -0.51 at 240k).
+    # 1.19 / 1.45 at 800k against 1.04 / 1.21 at 400k, that one without greedy envs),
+    # PDQN-Rco 480k (75k three-pass updates, 12 min; -0.19 / -0.24 against -0.40 / -0.51
+    # at 240k, that one without greedy envs).
     # They collect with 16 envs x 200 steps per epoch on every task (an epoch is only
     # their logging period and the multiplier's update period).
     **{(algo, task): {**OFFPOLICY_DEFAULTS[algo], "total_steps": steps, "num_envs": 16,
