@@ -14,6 +14,7 @@ from gymnasium.utils.env_checker import check_env
 import chpo_core  # noqa: F401  (registers the ids)
 from chpo_core.gym_envs import GYM_IDS, SafetyGymnasiumAdapter
 from chpo_core.tasks import TASK_NAMES, HybridVectorEnv, make_task
+from chpo_core.tasks.base import validate_action
 
 VARIANTS = [
     ("moving", {}),
@@ -221,12 +222,17 @@ def test_autoreset_contract(name, kwargs):
         before_len = env._episode_length.copy()
         previous = env.state
         snapshot = [np.copy(f) for f in previous]
-        out = env.step(*random_actions(env.spec, 16, rng))
+        k, p = random_actions(env.spec, 16, rng)
+        # The task's step is pure: it leaves the state it is given intact (the runner then
+        # owns the result and writes resets into it in place).
+        task.step(previous, *validate_action(k, p, 16, env.spec.num_discrete,
+                                             env.spec.num_params))
+        assert all(np.array_equal(a, b) for a, b in zip(previous, snapshot, strict=True))
+        out = env.step(k, p)
         done = out.info["done"]
         # The returned observation is the observation of the state the env now holds (a
-        # reset must not be half-applied), and stepping leaves the previous state intact.
+        # reset must not be half-applied).
         assert np.array_equal(task.observe(env.state, np.float32), out.obs)
-        assert all(np.array_equal(a, b) for a, b in zip(previous, snapshot, strict=True))
         assert np.array_equal(done, out.terminated | out.truncated)
         assert np.array_equal(out.obs[~done], out.info["final_obs"][~done])
         if done.any():

@@ -55,17 +55,17 @@ class VectorStep(NamedTuple):
     info: dict[str, Any]
 
 
-def _scatter(state: StateT, index: np.ndarray, fresh: StateT, previous: StateT) -> StateT:
-    """``state`` with envs ``index`` replaced by ``fresh``.
+def _scatter(state: StateT, index: np.ndarray, fresh: StateT) -> StateT:
+    """``state`` with envs ``index`` replaced by ``fresh``, written in place.
 
-    Arrays the step allocated are written in place. An array is copied first when it was
-    carried over unchanged from ``previous`` (the target, the zones, ...: no earlier state
-    may change) or when it already appeared as an earlier field (a task may return one
-    array for two fields, e.g. Moving's ``phi`` is its ``theta``; writing the second
-    field's fresh values into it would overwrite the first's) -- unless ``fresh`` has the
-    same two fields as one array too, when the array already written serves both.
+    The env owns its state arrays (see :class:`HybridVectorEnv`), including those the step
+    carried over unchanged (the target, the zones, ...), so they are written in place too:
+    copying them first cost ~5 % of a 4096-env Moving step. An array is copied only when it
+    already appeared as an earlier field (a task may return one array for two fields, e.g.
+    Moving's ``phi`` is its ``theta``; writing the second field's fresh values into it would
+    overwrite the first's) -- unless ``fresh`` has the same two fields as one array too, when
+    the array already written serves both.
     """
-    carried = {id(old) for old in previous}
     written: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # id(step array) -> (fresh, result)
     fields = []
     for field, new in zip(state, fresh, strict=True):
@@ -75,8 +75,6 @@ def _scatter(state: StateT, index: np.ndarray, fresh: StateT, previous: StateT) 
             if fresh_before is new:
                 fields.append(result)
                 continue
-            field = field.copy(order="K")
-        elif key in carried:
             field = field.copy(order="K")  # keeps a task's layout (zone-major zones)
         written[key] = (new, field)
         field[index] = new
@@ -85,7 +83,14 @@ def _scatter(state: StateT, index: np.ndarray, fresh: StateT, previous: StateT) 
 
 
 class HybridVectorEnv(Generic[StateT]):
-    """Vectorised, auto-resetting runner of a :class:`HybridTask` (see the module docstring)."""
+    """Vectorised, auto-resetting runner of a :class:`HybridTask` (see the module docstring).
+
+    The task's functions are pure, but the runner owns ``state``: at an auto-reset it writes
+    the fresh envs into the stepped state's arrays in place, including arrays the step
+    carried over from the previous state (as Gymnasium's ``CartPoleVectorEnv`` updates its
+    state in place). Copy ``env.state`` to keep a snapshot; checkpoints do
+    (:func:`chpo_core.checkpoint.env_state_dict`).
+    """
 
     def __init__(self, task: HybridTask[StateT], num_envs: int = 1, autoreset: bool = True,
                  reset_block: int = DEFAULT_RESET_BLOCK):
@@ -189,7 +194,7 @@ class HybridVectorEnv(Generic[StateT]):
         ended = done.nonzero()[0]
         if self.autoreset and len(ended):
             fresh = self.task.reset_state(self._draw(ended))
-            state = _scatter(state, ended, fresh, self.state)
+            state = _scatter(state, ended, fresh)
             obs = final_obs.copy()
             obs[ended] = self.task.observe(fresh, np.float32)
             self._episode_return[ended] = 0.0
