@@ -144,20 +144,26 @@ def test_resume_equals_uninterrupted_run(tmp_path, algo, options):
 
 
 # -- transitions ---------------------------------------------------------------------------------
-@pytest.mark.parametrize("algo", OFF_POLICY)
-def test_replay_stores_final_obs_and_termination(algo):
-    algo_obj = make_algorithm(tiny(algo, "hardmove", rollout_steps=40, replay_size=80,
-                                   learning_starts=1000))
+def train_epoch_recording_steps(algo) -> list:
+    """Run one training epoch of ``algo`` and return every ``env.step`` output it made."""
     steps = []
-    step_env = algo_obj.env.step
+    step_env = algo.env.step
 
     def recording_step(k, p, truncate=None):
         out = step_env(k, p, truncate=truncate)
         steps.append(out)
         return out
 
-    algo_obj.env.step = recording_step  # type: ignore[method-assign]
-    algo_obj.train_epoch()
+    algo.env.step = recording_step
+    algo.train_epoch()
+    return steps
+
+
+@pytest.mark.parametrize("algo", OFF_POLICY)
+def test_replay_stores_final_obs_and_termination(algo):
+    algo_obj = make_algorithm(tiny(algo, "hardmove", rollout_steps=40, replay_size=80,
+                                   learning_starts=1000))
+    steps = train_epoch_recording_steps(algo_obj)
     replay = algo_obj.replay
     final_obs = np.concatenate([s.info["final_obs"] for s in steps])
     terminated = np.concatenate([s.terminated for s in steps])
@@ -213,16 +219,7 @@ def test_monte_carlo_returns_filled_when_an_episode_terminates():
 def test_training_fills_the_monte_carlo_returns_of_terminated_episodes():
     algo = make_algorithm(tiny("pdqn-rco", "hardmove", num_envs=4, rollout_steps=60,
                                replay_size=1000, learning_starts=10**6, mc_beta=0.3))
-    steps = []
-    step_env = algo.env.step
-
-    def recording_step(k, p, truncate=None):
-        out = step_env(k, p, truncate=truncate)
-        steps.append(out)
-        return out
-
-    algo.env.step = recording_step  # type: ignore[method-assign]
-    algo.train_epoch()
+    steps = train_epoch_recording_steps(algo)
     reward = np.stack([s.reward for s in steps])  # (T, N)
     ended = np.stack([s.terminated for s in steps])
     expected = np.full(reward.shape, np.nan)
