@@ -437,6 +437,24 @@ def parse_transition(msg: Transition, *, obs_dim: int | None = None,
     )
 
 
+def _check_pairing(obs: Any, action: Any, next_obs: Any) -> tuple[int, int]:
+    """The checks of :func:`join_transition` and :func:`join_transition_data` (messages or
+    their parsed twins: both have ``episode_id``, ``step_id`` and ``obs``): ``next_obs``
+    follows ``obs``, their lengths agree, ``action`` (unless None) answers ``obs``.
+    Returns ``obs``'s key."""
+    key = (obs.episode_id, obs.step_id)
+    if (next_obs.episode_id, next_obs.step_id) != (key[0], key[1] + 1):
+        raise ValueError(f"next observation {(next_obs.episode_id, next_obs.step_id)} does "
+                         f"not follow {key}")
+    if len(next_obs.obs) != len(obs.obs):
+        raise ValueError(f"Observation.obs lengths differ: {len(obs.obs)} != "
+                         f"{len(next_obs.obs)}")
+    if action is not None and (action.episode_id, action.step_id) != key:
+        raise ValueError(f"action {(action.episode_id, action.step_id)} does not answer "
+                         f"observation {key}")
+    return key
+
+
 def join_transition(obs: Observation, action: HybridAction | None, next_obs: Observation,
                     sequence: int, *, fallback: tuple[int, Sequence[float]] | None = None,
                     stamp_ns: int = 0) -> Transition:
@@ -448,13 +466,7 @@ def join_transition(obs: Observation, action: HybridAction | None, next_obs: Obs
     TaskSpec is recorded with ``source = SOURCE_FALLBACK``, NaN log-probabilities (the
     policy's probability of that action is unknown) and policy version 0.
     """
-    key = (obs.episode_id, obs.step_id)
-    if (next_obs.episode_id, next_obs.step_id) != (key[0], key[1] + 1):
-        raise ValueError(f"next observation {(next_obs.episode_id, next_obs.step_id)} does "
-                         f"not follow {key}")
-    if len(next_obs.obs) != len(obs.obs):
-        raise ValueError(f"Observation.obs lengths differ: {len(obs.obs)} != "
-                         f"{len(next_obs.obs)}")
+    _check_pairing(obs, action, next_obs)
     msg = Transition()
     _set_header(msg, stamp_ns, obs.header.frame_id)
     msg.sequence = int(sequence)
@@ -462,9 +474,6 @@ def join_transition(obs: Observation, action: HybridAction | None, next_obs: Obs
     msg.step_id = obs.step_id
     msg.obs = array.array("f", obs.obs)
     if action is not None:
-        if (action.episode_id, action.step_id) != key:
-            raise ValueError(f"action {(action.episode_id, action.step_id)} does not answer "
-                             f"observation {key}")
         msg.discrete = action.discrete
         msg.params = array.array("f", action.params)
         msg.log_prob_discrete = action.log_prob_discrete
@@ -497,17 +506,8 @@ def join_transition_data(obs: ObservationData, action: ActionData | None,
                          ) -> TransitionData:
     """:func:`join_transition` on the parsed twins (what the recorder does per step, with
     ``chpo_ros.wire`` decoding and encoding the samples): the same checks, the same fields."""
-    key = (obs.episode_id, obs.step_id)
-    if (next_obs.episode_id, next_obs.step_id) != (key[0], key[1] + 1):
-        raise ValueError(f"next observation {(next_obs.episode_id, next_obs.step_id)} does "
-                         f"not follow {key}")
-    if len(next_obs.obs) != len(obs.obs):
-        raise ValueError(f"Observation.obs lengths differ: {len(obs.obs)} != "
-                         f"{len(next_obs.obs)}")
+    key = _check_pairing(obs, action, next_obs)
     if action is not None:
-        if (action.episode_id, action.step_id) != key:
-            raise ValueError(f"action {(action.episode_id, action.step_id)} does not answer "
-                             f"observation {key}")
         k, p = action.discrete, action.params
         lp_d, lp_c = action.log_prob_discrete, action.log_prob_continuous
         version, source = action.policy_version, action.source

@@ -342,14 +342,19 @@ def test_paddpg_update_uses_the_current_multiplier(lam):
     assert logged == pytest.approx(float(((-q_r + lam * q_c) / (1.0 + lam)).mean()), rel=1e-5)
 
 
+def pdqn_td_target(algo, batch, lam: float) -> torch.Tensor:
+    """P-DQN's target by hand: penalised reward + gamma * max_k Q'(s', k, x'(s'))."""
+    target = algo.model_target
+    next_x = target.params(batch.next_obs).clamp(-1, 1)
+    next_q = target.q_values(batch.next_obs, next_x).max(dim=1).values
+    return (batch.reward - lam * batch.cost[:, 0]
+            + algo.config.gamma * (1 - batch.terminated) * next_q)
+
+
 def test_pdqn_update_uses_the_current_multiplier():
     algo, batch = filled("pdqn-rco", 0.75, mc_beta=0.0)
     with torch.no_grad():
-        target = algo.model_target
-        next_x = target.params(batch.next_obs).clamp(-1, 1)
-        next_q = target.q_values(batch.next_obs, next_x).max(dim=1).values
-        y = (batch.reward - 0.75 * batch.cost[:, 0]
-             + algo.config.gamma * (1 - batch.terminated) * next_q)
+        y = pdqn_td_target(algo, batch, 0.75)
         q = algo.model.q_values(batch.obs, batch.action).gather(1, batch.k[:, None]).squeeze(1)
     losses = algo.update(batch)
     assert losses["losses/value_reward"] == pytest.approx(float(((q - y) ** 2).mean()), rel=1e-5)
@@ -362,11 +367,7 @@ def test_pdqn_target_mixes_the_penalised_monte_carlo_return():
     known = torch.isfinite(batch.mc_reward)
     assert known.any() and not known.all()  # episodes finished and one still running
     with torch.no_grad():
-        target = algo.model_target
-        next_x = target.params(batch.next_obs).clamp(-1, 1)
-        next_q = target.q_values(batch.next_obs, next_x).max(dim=1).values
-        y = (batch.reward - 0.75 * batch.cost[:, 0]
-             + algo.config.gamma * (1 - batch.terminated) * next_q)
+        y = pdqn_td_target(algo, batch, 0.75)
         g = batch.mc_reward - 0.75 * batch.mc_cost[:, 0]
         y = torch.where(known, 0.6 * y + 0.4 * g, y)
         q = algo.model.q_values(batch.obs, batch.action).gather(1, batch.k[:, None]).squeeze(1)
