@@ -42,6 +42,14 @@ def _pad(offset: int, size: int) -> int:
     return -offset % size
 
 
+def _read_array(buf: bytes, dtype: np.dtype, n: int, off: int) -> tuple[np.ndarray, int]:
+    """The ``n`` values of a sequence whose length was read just before ``off`` (a read-only
+    view of ``buf``; CDR aligns the first element to its size), and the offset after it."""
+    if n:
+        off += _pad(off, dtype.itemsize)
+    return np.frombuffer(buf, dtype, n, _ENCAPSULATION + off), off + n * dtype.itemsize
+
+
 def _split_stamp(stamp_ns: int) -> tuple[int, int]:
     sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
     return sec, nanosec
@@ -112,17 +120,11 @@ def decode_observation(buf: bytes, *, obs_dim: int | None = None,
         off += _pad(off, 8)
         episode_id, step_id, n_obs = struct.unpack_from("<QII", buf, _ENCAPSULATION + off)
         off += 16
-        if n_obs:
-            off += _pad(off, 4)
-        obs = np.frombuffer(buf, _F32, n_obs, _ENCAPSULATION + off)
-        off += 4 * n_obs
+        obs, off = _read_array(buf, _F32, n_obs, off)
         off += _pad(off, 8)
         reward, n_costs = struct.unpack_from("<dI", buf, _ENCAPSULATION + off)
         off += 12
-        if n_costs:
-            off += _pad(off, 8)
-        costs = np.frombuffer(buf, _F64, n_costs, _ENCAPSULATION + off)
-        off += 8 * n_costs
+        costs, off = _read_array(buf, _F64, n_costs, off)
         flags = struct.unpack_from("<5?", buf, _ENCAPSULATION + off)
     except (struct.error, ValueError) as err:
         raise ValueError(f"Observation: truncated sample ({err})") from None
@@ -175,10 +177,7 @@ def decode_action(buf: bytes, *, num_params: int | None = None) -> ActionData:
         episode_id, step_id, discrete, n_params = struct.unpack_from(
             "<QIiI", buf, _ENCAPSULATION + off)
         off += 20
-        if n_params:
-            off += _pad(off, 4)
-        params = np.frombuffer(buf, _F32, n_params, _ENCAPSULATION + off)
-        off += 4 * n_params
+        params, off = _read_array(buf, _F32, n_params, off)
         off += _pad(off, 8)
         lp_d, lp_c, version, source = struct.unpack_from("<ddIB", buf, _ENCAPSULATION + off)
     except (struct.error, ValueError) as err:
@@ -261,10 +260,7 @@ def decode_transition(buf: bytes) -> TransitionData:
                 off += _pad(off, 4)
                 (n,) = _U32.unpack_from(buf, base + off)
                 off += 4
-                if n:
-                    off += _pad(off, dtype.itemsize)
-                values[name] = np.frombuffer(buf, dtype, n, base + off)
-                off += n * dtype.itemsize
+                values[name], off = _read_array(buf, dtype, n, off)
             else:
                 s = _SCALARS[kind]
                 off += _pad(off, s.size)
