@@ -54,7 +54,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from chpo_core.checkpoint import env_state_dict, load_env_state
-from chpo_core.config import TrainConfig
+from chpo_core.config import OFFPOLICY_DEFAULTS, TrainConfig
 from chpo_core.constraint import EpisodicCostEstimator, cost_columns
 from chpo_core.lagrange import make_multiplier
 from chpo_core.networks import HIDDEN_SIZES, ObsNormalizer
@@ -63,8 +63,7 @@ from chpo_core.tasks import HybridTask, HybridVectorEnv, make_task
 
 __all__ = ["HIDDEN_SIZES", "HybridAction", "ObsNormalizer", "OffPolicyAlgorithm",
            "OffPolicyHyper", "invert_gradients", "linear_schedule", "mix_monte_carlo", "mlp",
-           "perturb",
-           "polyak_update", "td_loss"]
+           "perturb", "polyak_update", "td_loss"]
 
 
 class HybridAction(NamedTuple):
@@ -168,8 +167,6 @@ class OffPolicyHyper(NamedTuple):
 
     @classmethod
     def from_config(cls, cfg: TrainConfig) -> OffPolicyHyper:
-        from chpo_core.config import OFFPOLICY_DEFAULTS
-
         defaults = OFFPOLICY_DEFAULTS.get(cfg.algo, {})
         values: dict[str, Any] = {}
         for name in cls._fields:
