@@ -55,12 +55,14 @@ from chpo_ros.conversions import (
     parse_task_spec,
 )
 from chpo_ros.params import declare_config, describe, option
-from chpo_ros.rollout_assembly import Rollout, RolloutAssembler
+from chpo_ros.rollout_assembly import Rollout, RolloutAssembler, StallWatch
 from chpo_ros.runtime import ChpoNode, main_for
 from chpo_ros.train_params import TrainParams, train_config, updated_config
 from chpo_ros.wire import decode_transition
 
 START_PERIOD_S = 0.05
+STALL_CHECK_PERIOD_S = 1.0
+EXIT_STALLED = 3
 START_GRACE_S = 0.3
 CHECKPOINT_NAME = "checkpoint.pt"
 
@@ -96,6 +98,13 @@ class LearnerConfig:
     exit_on_mismatch: bool = option(False, "Exit (code 1) when a TaskSpec does not match.")
     stats_period: float = option(10.0, "Seconds between waiting-status log lines (0: off).",
                                  low=0.0, high=1e6)
+    stall_timeout: float = option(
+        60.0, "Seconds without a usable transition from an env that the epoch still needs "
+        "before it is reported as stalled (an error naming it; 0: never).", low=0.0,
+        high=86_400.0)
+    exit_on_stall: bool = option(False, "Exit (code 3) when an env stalls, instead of "
+                                 "waiting for it to come back; checkpoint.pt keeps the last "
+                                 "completed epoch.")
 
     def __post_init__(self) -> None:
         for ns in self.env_namespaces:
@@ -189,6 +198,7 @@ class LearnerNode(ChpoNode):
                              else math.ceil(tc.total_steps / tc.steps_per_epoch))
         self.assembler = RolloutAssembler(len(namespaces), tc.rollout_steps, spec.num_costs,
                                           version=self.algo.epoch)
+        self.stall_watch = StallWatch(len(namespaces), cfg.stall_timeout)
         self.spec_ok: dict[str, bool | None] = dict.fromkeys(self.env_index)
         for ns in namespaces:
             name = ns.strip("/")
@@ -209,6 +219,9 @@ class LearnerNode(ChpoNode):
         self._start_timer = self.create_timer(START_PERIOD_S, self._try_start)
         if cfg.stats_period > 0:
             self.create_timer(cfg.stats_period, self._log_waiting)
+        if cfg.stall_timeout > 0:
+            self.create_timer(min(cfg.stall_timeout / 4, STALL_CHECK_PERIOD_S),
+                              self._check_stall)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         if resume_state is not None:
             self.get_logger().info(f"resumed from {cfg.resume} at epoch {self.algo.epoch}, "
@@ -248,6 +261,7 @@ class LearnerNode(ChpoNode):
         self.destroy_timer(self._start_timer)
         self.started = True
         self.started_at = self.collect_started = time.perf_counter()
+        self.stall_watch.epoch_started(time.monotonic())
         self._publish_version(None)
         self.get_logger().info("version 0 published; collecting")
         self._maybe_update()
@@ -280,7 +294,9 @@ class LearnerNode(ChpoNode):
         if self.spec_ok[t.frame_id] is False or self.finished:
             return
         kind = self.assembler.add(env, t)
-        if kind == "stale":
+        if kind == "used":
+            self.stall_watch.progress(env, time.monotonic())
+        elif kind == "stale":
             self.get_logger().info(
                 f"stale transition (version {t.policy_version} < "
                 f"{self.assembler.version}) not used", throttle_duration_sec=5.0)
@@ -301,6 +317,7 @@ class LearnerNode(ChpoNode):
         self.assembler.advance(self.algo.epoch)
         self._publish_version(row, stats, num_stale=num_stale)
         self.collect_started = time.perf_counter()
+        self.stall_watch.epoch_started(time.monotonic())
         self.get_logger().info(
             f"epoch {self.algo.epoch}/{self.total_epochs}: {row['switch/branch']} update, "
             f"reward {row['charts/episodic_return']:.3f}, cost estimate "
@@ -308,6 +325,33 @@ class LearnerNode(ChpoNode):
             f"update {row['time/update_s']:.2f} s")
         if self.algo.epoch >= self.total_epochs and self.cfg.exit_when_done:
             self.finished = True
+
+    def _check_stall(self) -> None:
+        if not self.started or self.finished:
+            return
+        watch, now = self.stall_watch, time.monotonic()
+        counts = self.assembler.counts()
+        stalled = [i for i in watch.stalled(counts, self.assembler.rollout_steps, now)
+                   if i not in watch.reported]
+        if not stalled:
+            return
+        watch.reported.update(stalled)
+        names = list(self.env_index)
+        what = ", ".join(f"{names[i]} ({counts[i]}/{self.assembler.rollout_steps}, idle "
+                         f"{watch.idle_seconds(i, now):.0f} s)" for i in stalled)
+        if self.cfg.exit_on_stall:
+            self.get_logger().error(
+                f"epoch {self.algo.epoch + 1} stalled: no usable transition from {what}; "
+                f"exiting (exit_on_stall). {self.out / CHECKPOINT_NAME} holds epoch "
+                f"{self.algo.epoch}; resume:={self.out} continues from it with the envs given")
+            self.exit_code = EXIT_STALLED
+            self.finished = True
+            return
+        self.get_logger().error(
+            f"epoch {self.algo.epoch + 1} stalled: no usable transition from {what}; "
+            f"waiting for it. Restart its sim or bridge (episode ids must continue, "
+            f"docs/robot_bridge.md), or stop and continue without it with "
+            f"resume:={self.out}")
 
     def _publish_version(self, row: dict[str, Any] | None, stats: dict[str, Any] | None = None,
                          num_stale: int = 0) -> None:

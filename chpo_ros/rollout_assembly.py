@@ -271,3 +271,41 @@ class RolloutAssembler:
         self.epoch_stale += left
         self.version = int(version)
         self._usable = [sum(self._usable_now(t) for t in s) for s in self._streams]
+
+
+class StallWatch:
+    """Which envs have stopped feeding the current epoch (the learner's ``stall_timeout``).
+
+    An env is *stalled* when it still lacks usable transitions for the epoch and has given
+    none for ``timeout`` seconds, counted from its last usable transition or the start of the
+    epoch's collection, whichever is later (so the time the learner spends updating, when
+    the policy holds every env, never counts). Times are the caller's monotonic seconds.
+    """
+
+    def __init__(self, num_envs: int, timeout: float, now: float = 0.0):
+        if timeout < 0:
+            raise ValueError(f"stall_timeout must be >= 0, got {timeout}")
+        self.timeout = float(timeout)
+        self._since = [float(now)] * num_envs
+        self.reported: set[int] = set()
+        """Stalled envs already reported (an env leaves it when it feeds the epoch again)."""
+
+    def epoch_started(self, now: float) -> None:
+        self._since = [float(now)] * len(self._since)
+        self.reported.clear()
+
+    def progress(self, env: int, now: float) -> None:
+        """Env ``env`` gave a usable transition at ``now``."""
+        self._since[env] = float(now)
+        self.reported.discard(env)
+
+    def stalled(self, counts: list[int], rollout_steps: int, now: float) -> list[int]:
+        """The envs short of ``rollout_steps`` with no progress for ``timeout`` seconds
+        (none when ``timeout`` is 0: wait forever)."""
+        if not self.timeout:
+            return []
+        return [i for i, n in enumerate(counts)
+                if n < rollout_steps and now - self._since[i] >= self.timeout]
+
+    def idle_seconds(self, env: int, now: float) -> float:
+        return now - self._since[env]

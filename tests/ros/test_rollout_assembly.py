@@ -15,7 +15,7 @@ from chpo_core.algos.chpo import CHPO
 from chpo_core.config import TrainConfig
 from chpo_ros.conversions import SOURCE_FALLBACK, SOURCE_POLICY, TransitionData
 from chpo_ros.learner_node import run_epoch
-from chpo_ros.rollout_assembly import RolloutAssembler
+from chpo_ros.rollout_assembly import RolloutAssembler, StallWatch
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 
@@ -181,3 +181,23 @@ def test_train_params_mirror_train_config(tmp_path) -> None:
         updated_config(cfg, [Parameter("seed", value=1)])
     with pytest.raises(ValueError, match="update_epochs must be >= 1"):
         updated_config(cfg, [Parameter("update_epochs", value=0)])
+
+
+def test_stall_watch_names_only_the_short_env_that_stopped_feeding_the_epoch() -> None:
+    watch = StallWatch(3, timeout=5.0, now=100.0)
+    assert watch.stalled([0, 0, 0], 4, now=104.9) == []
+    watch.progress(0, now=103.0)
+    # env 2 is complete (never a stall); envs 0 and 1 are short
+    assert watch.stalled([2, 0, 4], 4, now=105.0) == [1]
+    assert watch.stalled([2, 0, 4], 4, now=108.0) == [0, 1]
+    assert watch.idle_seconds(1, now=108.0) == 8.0
+    watch.reported.update([0, 1])
+    watch.progress(1, now=108.5)  # it came back: reported again if it stops again
+    assert watch.reported == {0}
+    assert watch.stalled([2, 1, 4], 4, now=110.0) == [0]
+    watch.epoch_started(now=200.0)  # the update's time never counts
+    assert watch.stalled([0, 0, 0], 4, now=204.0) == [] and watch.reported == set()
+    assert watch.stalled([0, 0, 0], 4, now=205.0) == [0, 1, 2]
+    assert StallWatch(2, timeout=0.0).stalled([0, 0], 4, now=1e9) == []  # 0: wait forever
+    with pytest.raises(ValueError, match="stall_timeout must be >= 0, got -1"):
+        StallWatch(2, timeout=-1)

@@ -168,3 +168,55 @@ def test_evaluation_graph_runs_a_checkpoint_deterministically(tmp_path, ros_env)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out
     assert "eval mode, deterministic" in out and "2 episode(s): mean return" in out
+
+
+@pytest.mark.parametrize("exit_on_stall", [False, True], ids=["waits", "exits"])
+def test_the_learner_reports_an_env_that_stops_mid_epoch(context, tmp_path,
+                                                         exit_on_stall) -> None:
+    """env_1's sim vanishes after the first epoch: env_0 goes on (the policy answers it in
+    partial batches, one per its ``stall_timeout``), env_1 gives nothing. The learner names
+    env_1, not env_0, after its ``stall_timeout`` and, with ``exit_on_stall``, exits with
+    code 3, epoch 1 on disk."""
+    train = tiny(2, rollout_steps=32, epochs=3)
+    namespaces = ["/env_0", "/env_1"]
+
+    def p(**values):
+        return [Parameter(k, value=v) for k, v in values.items()]
+
+    executor = make_executor("single", context)
+    learner = LearnerNode(context=context, parameter_overrides=p(
+        env_namespaces=namespaces, out_dir=str(tmp_path / "run"), tensorboard=False,
+        stats_period=0.0, stall_timeout=1.0, exit_on_stall=exit_on_stall, **train))
+    recorder = RecorderNode(context=context, parameter_overrides=p(
+        env_namespaces=namespaces, record_bag=False, stats_period=0.0))
+    policy = PolicyNode(context=context, parameter_overrides=p(
+        env_namespaces=namespaces, wait_for_action_subscribers=2, stats_period=0.0,
+        stall_timeout=0.3, **train))
+    sims = [SimNode(context=context, namespace=ns, parameter_overrides=p(
+        task=TASK, seed=TRAIN_SEED_STRIDE * SEED + i, training_mode=True,
+        wait_for_subscribers=2, stats_period=0.0)) for i, ns in enumerate(namespaces)]
+    nodes = [learner, recorder, policy, *sims]
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        assert spin_until(executor, lambda: learner.algo.epoch == 1, 60.0)
+        executor.remove_node(sims[1])  # it stops answering (no exit, no last message)
+        assert spin_until(executor, lambda: learner.stall_watch.reported == {1}, 30.0), (
+            learner.assembler.counts())
+        assert learner.assembler.counts()[1] < train["rollout_steps"]
+        if exit_on_stall:
+            assert learner.finished and learner.exit_code == 3
+        else:
+            before = learner.assembler.counts()[0]
+            spin_until(executor, lambda: learner.finished, 2.0)
+            assert not learner.finished and learner.exit_code == 0
+            assert learner.assembler.counts()[0] > before  # env_0 goes on, never reported
+            assert learner.stall_watch.reported == {1}
+        assert policy.core.stats.partial_batches >= 1
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        for node in nodes:
+            node.destroy_node()
+    assert learner.algo.epoch == 1
+    saved = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    assert saved["counters"]["epoch"] == 1
