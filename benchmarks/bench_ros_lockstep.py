@@ -7,6 +7,11 @@ rclpy ping-pong of the same messages measured in the same run (issue 5, "Must sh
 * **ping-pong + listener**: the same with a third process subscribed to both topics (as the
   recorder is in the graph, so every message has two readers): the floor of the graph's
   message pattern, sim and policy doing no work at all.
+* **ping-pong + the work** (the design's floor): the bare ping-pong, where the ping steps a
+  real Moving env (``sim_nodes.backends.TaskBackend``, as ``chpo-sim`` does) before each
+  observation and the pong runs the policy node's inference (``LeanActor.act``, stochastic,
+  a fresh network) before each answer: the two processes' own work plus the transport, and
+  nothing of the nodes' bookkeeping, recorder or learner.
 * **graph, 1 env / 4 envs**: ``chpo-launch`` starts ``chpo-sim`` x N (Moving, lockstep,
   ``training_mode``), ``chpo-policy`` (train mode: batched over the envs, stochastic),
   ``chpo-recorder`` and ``chpo-learner`` listening (its rollout is longer than the run, so
@@ -85,12 +90,20 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
             while time.monotonic() < deadline and rclpy.ok():
                 executor.spin_once(timeout_sec=0.1)
             return 0
+        work = os.environ.get("BENCH_WORK") == "1"
         if role == "pong":
             pub = node.create_publisher(HybridAction, "/bench/pong", CONTROL)
+            act = _inference() if work else None
 
             def answer(msg: Observation) -> None:
-                pub.publish(cv.build_action(cv.ActionData(msg.episode_id, msg.step_id, 1,
-                                                          params, -1.0, -0.5, 0)))
+                k, p, log_d, log_c = 1, params, -1.0, -0.5
+                if act is not None:
+                    out = act(np.asarray(msg.obs, dtype=np.float32)[None, :])
+                    k, p = int(out.k[0]), out.p[0]
+                    log_d, log_c = float(out.log_prob_discrete[0]), float(
+                        out.log_prob_continuous[0])
+                pub.publish(cv.build_action(cv.ActionData(msg.episode_id, msg.step_id, k,
+                                                          p, log_d, log_c, 0)))
 
             node.create_subscription(Observation, "/bench/ping", answer, CONTROL)
             deadline = time.monotonic() + duration + 60.0
@@ -111,6 +124,9 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
             executor.spin_once(timeout_sec=0.05)
         rtts: list[float] = []
         k = 0
+        backend = _moving_backend() if work else None
+        if backend is not None:
+            obs = backend.reset(0)
         print("MEASURE_START", flush=True)
         cpu0 = time.process_time()
         start = time.perf_counter()
@@ -122,6 +138,9 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
             while (not got or got[-1] != k) and time.perf_counter() < limit:
                 executor.spin_once(timeout_sec=0.5)
             rtts.append(time.perf_counter() - sent)
+            if backend is not None:  # the sim's step on the answer (reset at an episode end)
+                step = backend.step(1, params, False)
+                obs = backend.reset(None) if step.terminated or step.truncated else step.obs
             k += 1
         wall = time.perf_counter() - start
         cpu = time.process_time() - cpu0
@@ -138,10 +157,31 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
         rclpy.try_shutdown()
 
 
-def ping_pong(executor: str, duration: float, env: dict[str, str], listener: bool = False
-              ) -> dict[str, Any]:
+def _moving_backend() -> Any:
+    from sim_nodes.backends import TaskBackend
+
+    return TaskBackend.from_name("moving", {"num_zones": 4})
+
+
+def _inference() -> Any:
+    """The policy node's ``LeanActor.act`` on a fresh Moving network, one torch thread."""
+    import torch
+
+    from chpo_core.config import TrainConfig
+    from chpo_ros.policy_core import LeanActor
+    from chpo_ros.policy_node import fresh_model
+
+    torch.set_num_threads(1)
+    actor = LeanActor(fresh_model(TrainConfig(task="moving")))
+    generator = torch.Generator().manual_seed(0)
+    return lambda obs: actor.act(obs, generator=generator)
+
+
+def ping_pong(executor: str, duration: float, env: dict[str, str], listener: bool = False,
+              work: bool = False) -> dict[str, Any]:
     cmd = [sys.executable, __file__, "--role"]
     args = ["--executor", executor, "--window", str(duration)]
+    env = {**env, "BENCH_WORK": "1" if work else "0"}
     others = [subprocess.Popen([*cmd, role, *args], env=env, stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL)
               for role in (["pong", "listen"] if listener else ["pong"])]
@@ -241,7 +281,11 @@ def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[
     # statistics lines in the run are enough (under heavy load an EventsExecutor timer of a
     # sim was seen to stop firing after a double firing, so a sim may miss its second line).
     def window_of(lines: list[dict[str, float]]) -> list[dict[str, float]]:
-        """The last line and the last one at least half a window before it."""
+        """The last full line and the last one at least half a window before it (a line
+        with under a quarter of the most latency samples is the short one a sim logs when
+        it stops, not a window)."""
+        most = max(line["n"] for line in lines)
+        lines = [line for line in lines if line["n"] >= 0.25 * most]
         b = lines[-1]
         earlier = [a for a in lines if a["t"] <= b["t"] - 0.5 * window and a["steps"] < b["steps"]]
         return [earlier[-1], b] if earlier else []
@@ -318,6 +362,11 @@ def write_results(results: dict[str, Any], out: Path) -> None:
         lines.append(f"| ping-pong + a listener on both topics | {ppl['per_s']:.0f} round trips/s"
                      f" | {ppl['p50_ms']:.3f} ms | {ppl['p99_ms']:.3f} ms | "
                      f"{ppl['mean_ms'] / pp['mean_ms']:.2f} |")
+    ppw = results.get("ping_pong_work")
+    if ppw:
+        lines.append(f"| ping-pong + the env step and the inference (the floor) | "
+                     f"{ppw['per_s']:.0f} round trips/s | {ppw['p50_ms']:.3f} ms | "
+                     f"{ppw['p99_ms']:.3f} ms | {ppw['mean_ms'] / pp['mean_ms']:.2f} |")
     for g in results["graphs"]:
         ratio = (1e3 / g["steps_per_s_per_env"]) / pp["mean_ms"]
         lines.append(f"| sim x{g['envs']} + policy (+ recorder, learner)"
@@ -336,6 +385,11 @@ def write_results(results: dict[str, Any], out: Path) -> None:
                      f"pong {ppl.get('pong_cpu_ms', float('nan')):.3f}, listener "
                      f"{ppl.get('listen_cpu_ms', float('nan')):.3f} | {tot:.3f} | "
                      f"{tot / pp_cpu:.2f} |")
+    if ppw:
+        tot = ppw.get("ping_cpu_ms", float("nan")) + ppw.get("pong_cpu_ms", float("nan"))
+        lines.append(f"| ping-pong + work | ping (+ env step) {ppw.get('ping_cpu_ms'):.3f}, "
+                     f"pong (+ inference) {ppw.get('pong_cpu_ms'):.3f} | {tot:.3f} | "
+                     f"{tot / pp_cpu:.2f} |")
     for g in results["graphs"]:
         cpu = g.get("cpu_ms_per_step", {})
         per = ", ".join(f"{k} {v:.3f}" for k, v in cpu.items())
@@ -346,7 +400,9 @@ def write_results(results: dict[str, Any], out: Path) -> None:
               "ping-pong. The round trip of the graph includes the policy's inference. "
               "Cost per step = 1 / (steps/s of one env) over the bare ping-pong's mean round "
               "trip; the listener row is the floor of the graph's message pattern (every "
-              "observation and action has two readers, the recorder being the second)."]
+              "observation and action has two readers, the recorder being the second); the "
+              "work row is the floor of the design: the sim's env step and the policy's "
+              "inference on the two sides of the same ping-pong, nothing else."]
     (out / "ros_lockstep.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
@@ -374,6 +430,7 @@ def main() -> int:
         "load_average": [round(x, 2) for x in os.getloadavg()],
         "ping_pong": ping_pong(opts.executor, opts.window, env),
         "ping_pong_listener": ping_pong(opts.executor, opts.window, env, listener=True),
+        "ping_pong_work": ping_pong(opts.executor, opts.window, env, work=True),
         "graphs": [graph_run_retried(n, opts.window, opts.executor, opts.bag, env)
                    for n in opts.envs],
     }
