@@ -29,12 +29,14 @@ only, then still gets exactly ``rollout_steps`` per env.
 observation pending and the others have none, the batch waits at most ``stall_timeout``
 seconds (from the first pending observation). Then :meth:`check_stall` answers the pending
 envs without the missing ones (a *partial batch*, ``stats.partial_batches``; the missing
-envs are returned so the node can name them), and so on at every further timeout, so one
-sim that stops answering no longer holds the others forever. A missing env rejoins the
-batch with its next observation. A run with a partial batch is no longer the headless
-rollout (the generator's draws differ); the learner still needs ``rollout_steps``
-transitions of every env, so the graph's next update waits for the stalled env (or its
-restart). An env that has not sent its first observation yet is always waited for (the
+envs are returned so the node can name them), and the missing envs count as *absent*: the
+next batches are answered as soon as every other env has its observation (each a partial
+batch too), without waiting for them again, so one sim that stops answering slows the
+others once, not at every step. An absent env rejoins the batch with its next observation.
+A run with a partial batch is no longer the headless rollout (the generator's draws
+differ); the learner still needs ``rollout_steps`` transitions of every env, so the graph's
+next update waits for the stalled env (or its restart; the learner names it after its own
+``stall_timeout``). An env that has not sent its first observation yet is always waited for (the
 start of a graph may take long on a loaded machine; a partial batch there would make the
 whole run differ from headless). ``stall_timeout = 0`` waits forever.
 
@@ -220,6 +222,8 @@ class PolicyCore:
         self.stall_timeout = float(stall_timeout)
         self._waiting_since: float | None = None
         """When the incomplete batch got its first pending observation (batching)."""
+        self._absent: set[int] = set()
+        """Envs left out of a partial batch, not waited for until they send again."""
         self.model = model
         self.actor = LeanActor(model)
         self.num_envs = num_envs
@@ -264,6 +268,7 @@ class PolicyCore:
             self.stats.old_observations += 1
             return []
         self._newest[env] = key
+        self._absent.discard(env)
         last = self._last[env]
         if last is not None:
             e, k, version = last
@@ -312,7 +317,7 @@ class PolicyCore:
             return [], []
         free = [i for i in range(self.num_envs) if not self.held(i)]
         ready = [i for i in free if self._pending[i] is not None]
-        missing = [i for i in free if self._pending[i] is None]
+        missing = [i for i in free if self._pending[i] is None and i not in self._absent]
         if not ready:
             self._waiting_since = None
             return [], []
@@ -326,6 +331,7 @@ class PolicyCore:
         if now - self._waiting_since < self.stall_timeout:
             return [], []
         self._waiting_since = None
+        self._absent.update(missing)
         self.stats.partial_batches += 1
         return self._answer(ready), missing
 
@@ -335,9 +341,12 @@ class PolicyCore:
             return []
         free = [i for i in range(self.num_envs) if not self.held(i)]
         if self.batch_envs:
-            if not free or any(self._pending[i] is None for i in free):
+            batch = [i for i in free if i not in self._absent]
+            if not batch or any(self._pending[i] is None for i in batch):
                 return []
-            return self._answer(free)
+            if len(batch) < len(free):
+                self.stats.partial_batches += 1
+            return self._answer(batch)
         out: list[tuple[int, ActionData]] = []
         for i in free:
             if self._pending[i] is not None:

@@ -181,7 +181,8 @@ def test_network_shape_and_episode_meter() -> None:
 
 def test_stall_timeout_answers_the_others_without_a_stalled_env() -> None:
     """Batching: an env with no observation holds the batch for ``stall_timeout`` seconds at
-    most; then the waiting envs are answered without it, and it rejoins with its next one."""
+    most; then the waiting envs are answered without it, the next batches do not wait for it
+    again, and it rejoins with its next observation."""
     core = PolicyCore(model(), 3, batch_envs=True, stall_timeout=2.0)
     assert core.observe(0, obs(0, 0), now=0.0) == []  # env 1 and 2 have not started yet
     assert core.check_stall(5.0) == ([], [])  # start-up: waited for, however long
@@ -195,16 +196,21 @@ def test_stall_timeout_answers_the_others_without_a_stalled_env() -> None:
     assert [i for i, _ in answers] == [0, 1] and missing == [2]
     assert core.stats.partial_batches == 1 and core.stats.act_calls == 2
     assert core.check_stall(20.0) == ([], [])  # nothing pending: nothing to time out
+    # env 2 is absent now: the next batch goes as soon as envs 0 and 1 have theirs
     assert core.observe(0, obs(0, 2), now=21.0) == []
-    assert core.observe(1, obs(0, 2), now=21.0) == []
-    assert core.check_stall(22.9) == ([], [])
-    assert [i for i, _ in core.check_stall(23.0)[0]] == [0, 1]
-    # env 2 comes back: with the others' next observations the batch is whole again
-    assert core.observe(2, obs(0, 1), now=24.0) == []
-    assert core.observe(0, obs(0, 3), now=24.1) == []
-    out = core.observe(1, obs(0, 3), now=24.2)
-    assert [i for i, _ in out] == [0, 1, 2] and core.stats.partial_batches == 2
+    out = core.observe(1, obs(0, 2), now=21.0)
+    assert [i for i, _ in out] == [0, 1] and core.stats.partial_batches == 2
     assert core.check_stall(100.0) == ([], [])
+    # env 2 comes back: it is waited for again, and the batch is whole
+    assert core.observe(2, obs(0, 1), now=101.0) == []
+    assert core.observe(0, obs(0, 3), now=101.1) == []
+    out = core.observe(1, obs(0, 3), now=101.2)
+    assert [i for i, _ in out] == [0, 1, 2] and core.stats.partial_batches == 2
+    assert core.observe(0, obs(0, 4), now=102.0) == []  # env 2 is part of the batch again
+    assert core.check_stall(103.9) == ([], [])
+    answers, missing = core.check_stall(104.0)
+    assert [i for i, _ in answers] == [0] and missing == [1, 2]
+    assert core.stats.partial_batches == 3
 
 
 def test_stall_timeout_zero_waits_forever_and_no_batching_never_stalls() -> None:

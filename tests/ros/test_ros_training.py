@@ -173,10 +173,11 @@ def test_evaluation_graph_runs_a_checkpoint_deterministically(tmp_path, ros_env)
 @pytest.mark.parametrize("exit_on_stall", [False, True], ids=["waits", "exits"])
 def test_the_learner_reports_an_env_that_stops_mid_epoch(context, tmp_path,
                                                          exit_on_stall) -> None:
-    """env_1's sim vanishes after the first epoch: env_0 goes on (the policy answers it in
-    partial batches, one per its ``stall_timeout``), env_1 gives nothing. The learner names
-    env_1, not env_0, after its ``stall_timeout`` and, with ``exit_on_stall``, exits with
-    code 3, epoch 1 on disk."""
+    """env_1's sim vanishes after the first epoch: env_0 goes on (after the policy's
+    ``stall_timeout`` it is answered in partial batches, without waiting for env_1 again)
+    and fills its share of epoch 2, env_1 gives nothing. The learner names env_1, not env_0,
+    after its ``stall_timeout`` and, with ``exit_on_stall``, exits with code 3, epoch 1 on
+    disk."""
     train = tiny(2, rollout_steps=32, epochs=3)
     namespaces = ["/env_0", "/env_1"]
 
@@ -207,10 +208,10 @@ def test_the_learner_reports_an_env_that_stops_mid_epoch(context, tmp_path,
         if exit_on_stall:
             assert learner.finished and learner.exit_code == 3
         else:
-            before = learner.assembler.counts()[0]
-            spin_until(executor, lambda: learner.finished, 2.0)
+            assert spin_until(executor, lambda: learner.assembler.counts()[0] == train[
+                "rollout_steps"], 10.0), learner.assembler.counts()  # env_0 goes on
+            spin_until(executor, lambda: learner.finished, 1.0)
             assert not learner.finished and learner.exit_code == 0
-            assert learner.assembler.counts()[0] > before  # env_0 goes on, never reported
             assert learner.stall_watch.reported == {1}
         assert policy.core.stats.partial_batches >= 1
     finally:
