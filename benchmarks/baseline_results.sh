@@ -18,12 +18,23 @@
 # 240k. The measurements behind each default are in chpo_core/config.py (OFFPOLICY_DEFAULTS).
 # A binding limit (PDQN-Rco, --cost-limit 0.1 --total-steps 240000 --tau 0.005): lambda rises
 # from 0 to 0.47, held-out cost 0.23 / 0.15, reward -0.82 / -0.60.
+# With EXTRA=1 also PADDPG-Lag's second training seed and its binding limit (session 4):
+#   paddpg-lag seed 1, limit 1:   0.931 +- 1.061 at 0.100, success 0.68 (eval seed 0),
+#                                 0.957 +- 1.034 at 0.100, success 0.62 (eval seed 1); 11.0 min
+#   paddpg-lag seed 0, limit 0.1: -0.818 +- 0.752 at 0.075 / -0.821 +- 0.545 at 0.075,
+#                                 lambda 0 -> 3.67; 10.0 min
 set -euo pipefail
 CHPO=${CHPO:-.venv/bin/chpo}
+run() {  # algo seed cost_limit out
+  nice -n 5 "$CHPO" train --task moving --algo "$1" --cost-limit "$3" --seed "$2" \
+    --torch-threads 1 --no-progress --out "$4"
+  "$CHPO" eval --run "$4" --episodes 40 --seed 0 --json "$4/heldout_seed0.json"
+  "$CHPO" eval --run "$4" --episodes 40 --seed 1 --json "$4/heldout.json"
+}
 for algo in paddpg-lag pdqn-rco; do
-  out=runs/moving_${algo}
-  nice -n 5 "$CHPO" train --task moving --algo "$algo" --cost-limit 1.0 --seed 0 \
-    --torch-threads 1 --no-progress --out "$out"
-  "$CHPO" eval --run "$out" --episodes 40 --seed 0 --json "$out/heldout_seed0.json"
-  "$CHPO" eval --run "$out" --episodes 40 --seed 1 --json "$out/heldout.json"
+  run "$algo" 0 1.0 "runs/moving_${algo}"
 done
+if [[ "${EXTRA:-0}" == 1 ]]; then
+  run paddpg-lag 1 1.0 runs/moving_paddpg-lag_seed1
+  run paddpg-lag 0 0.1 runs/moving_paddpg-lag_limit01
+fi
