@@ -265,6 +265,11 @@ class TrainConfig:
     huber_loss: bool = False
     """Off-policy: Huber (smooth-L1, delta 1) instead of MSE for the critics' TD regression
     (DQN's loss; DI-engine's P-DQN uses MSE)."""
+    pdqn_advantage_alpha: float = 0.0
+    """PDQN-Rco: advantage learning (Baird 1999; Bellemare et al. 2016, "Increasing the Action
+    Gap"): the Q target minus ``alpha (V'(s) - Q'(s, k, x))``, ``V'(s) = max_k' Q'(s, k',
+    x'(s))`` of the target networks, which widens the gap between the best and the other
+    actions (Bellemare et al.: alpha 0.9); 0 is the plain target."""
     rco_lagrange_lr: float = 0.01
     """PDQN-Rco: Adam learning rate of the RCPO multiplier, once per epoch (slower than
     lagrange_lr = OmniSafe's 0.035: RCPO raises lambda on a slower timescale)."""
@@ -328,6 +333,9 @@ class TrainConfig:
                 raise ValueError(f"{name} must be finite and > 0, got {value}")
         if self.greedy_fraction is not None and not 0 <= self.greedy_fraction < 1:
             raise ValueError(f"greedy_fraction must be in [0, 1), got {self.greedy_fraction}")
+        if not 0 <= self.pdqn_advantage_alpha < 1:
+            raise ValueError(f"pdqn_advantage_alpha must be in [0, 1), got "
+                             f"{self.pdqn_advantage_alpha}")
         if self.mc_beta is not None and not 0 <= self.mc_beta <= 1:
             raise ValueError(f"mc_beta must be in [0, 1], got {self.mc_beta}")
         if self.tau is not None and not 0 < self.tau <= 1:

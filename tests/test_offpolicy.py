@@ -63,7 +63,9 @@ def test_registered_as_lagrangian_algorithms():
                                             ("rco_lagrange_lr", 0.0), ("actor_lr", math.inf),
                                             ("mc_beta", -0.1), ("mc_beta", 1.5),
                                             ("n_step", 0), ("greedy_fraction", 1.0),
-                                            ("greedy_fraction", -0.5)])
+                                            ("greedy_fraction", -0.5),
+                                            ("pdqn_advantage_alpha", 1.0),
+                                            ("pdqn_advantage_alpha", -0.1)])
 def test_bad_offpolicy_values_name_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         TrainConfig(algo="paddpg-lag", **{field: value})
@@ -371,6 +373,23 @@ def test_pdqn_target_mixes_the_penalised_monte_carlo_return():
         g = batch.mc_reward - 0.75 * batch.mc_cost[:, 0]
         y = torch.where(known, 0.6 * y + 0.4 * g, y)
         q = algo.model.q_values(batch.obs, batch.action).gather(1, batch.k[:, None]).squeeze(1)
+    loss = algo.update(batch)["losses/value_reward"]
+    assert loss == pytest.approx(float(((q - y) ** 2).mean()), rel=1e-5)
+
+
+def test_pdqn_advantage_learning_subtracts_the_target_networks_action_gap():
+    algo, batch = filled("pdqn-rco", 0.75, mc_beta=0.0, pdqn_double_q=False,
+                         pdqn_advantage_alpha=0.9)
+    with torch.no_grad():  # make the target differ from the online networks
+        for p in algo.model_target.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+        target = algo.model_target
+        value = target.q_values(batch.obs, target.params(batch.obs).clamp(-1, 1)).max(dim=1)
+        taken = target.q_values(batch.obs, batch.action).gather(1, batch.k[:, None]).squeeze(1)
+        gap = value.values - taken
+        y = pdqn_td_target(algo, batch, 0.75) - 0.9 * gap
+        q = algo.model.q_values(batch.obs, batch.action).gather(1, batch.k[:, None]).squeeze(1)
+    assert (gap.abs() > 1e-4).any()  # the term is not trivially zero here
     loss = algo.update(batch)["losses/value_reward"]
     assert loss == pytest.approx(float(((q - y) ** 2).mean()), rel=1e-5)
 

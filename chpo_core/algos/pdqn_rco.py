@@ -32,7 +32,9 @@ One gradient step (:meth:`PDQNRco.update`):
    ``mc_beta > 0`` (off by default): ``y`` is mixed with the episode's penalised
    Monte-Carlo return, ``beta (G_r - lambda . G_c) + (1 - beta) y``
    (:func:`~chpo_core.offpolicy.mix_monte_carlo`; MP-DQN's ``PDQNNStepAgent``, beta 0.2),
-   where the episode has terminated.
+   where the episode has terminated. ``pdqn_advantage_alpha > 0`` (off by default):
+   advantage learning's ``y - alpha (V'(s) - Q'(s, k, x))`` (Bellemare et al. 2016), with
+   ``V'(s) = max_k Q'(s, k, x'(s))``.
 2. Parameter network: ascend ``mean_s sum_k Q(s, k, x(s))`` through inverting gradients.
 3. Polyak averaging of both target networks with ``tau``.
 
@@ -219,6 +221,10 @@ class PDQNRco(OffPolicyAlgorithm):
                             discount)
             # The penalised Monte-Carlo return G_r - lambda . G_c (NaN where unknown).
             y = mix_monte_carlo(y, batch.mc_reward - batch.mc_cost @ lam, self.hyper.mc_beta)
+            if cfg.pdqn_advantage_alpha:  # advantage learning: y - alpha (V'(s) - Q'(s, k, x))
+                value = target.q_values(batch.obs, target.params(batch.obs).clamp(-1.0, 1.0))
+                taken = target.q_values(batch.obs, batch.action).gather(1, batch.k[:, None])
+                y = y - cfg.pdqn_advantage_alpha * (value.max(dim=1).values - taken.squeeze(1))
         q = model.q_values(batch.obs, batch.action).gather(1, batch.k[:, None]).squeeze(1)
         loss_q = td_loss(q, y, cfg.huber_loss)
         self.q_optimizer.zero_grad(set_to_none=True)
