@@ -76,6 +76,32 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
     # * Kept for PDQN-Rco, measured no better at 240k (eval seeds 0 / 1): MP-DQN's learning
     #   rates (Q 1e-3, parameters 1e-4): -0.42 / -0.48, cost 1.08 / 0.88; a 50k replay
     #   (DI-engine's hybrid DDPG): -0.82 / -0.77.
+    # * PDQN-Rco's Moving budget is 960k steps (ALGO_TASK_DEFAULTS): its learning takes off
+    #   between ~550k and 700k steps (training success 0.15 at 480k, 0.6 at 675k, 1.0 at
+    #   960k). At 480k its greedy policy accelerated to ~7.4 on the way to the target and
+    #   could not stop (braking from there takes ~1.4); the gap between the best and
+    #   second-best Q(s, k, x(s)) had median 0.011 against a TD RMSE of 0.063. Moving, limit
+    #   1, 40 held-out episodes, eval seeds 0 / 1 (chpo train --task moving --algo pdqn-rco
+    #   --cost-limit 1.0 --seed S --torch-threads 1 [--total-steps N]
+    #   [--pdqn-advantage-alpha 0.9], then chpo eval --seed 0 and 1); lambda 0 throughout:
+    #     training seed 0, 480k: plain -0.19 / -0.24, success 0.125 / 0.125 (12.0 min);
+    #                             alpha 0.9 0.54 / 0.70, success 0.42 / 0.53 (15.6 min)
+    #     training seed 1, 480k: plain -0.05 / -0.16, success 0.20 / 0.15;
+    #                             alpha 0.9 0.24 / 0.57, success 0.30 / 0.42
+    #     training seed 0, 960k: plain 1.68 / 1.68, success 0.95 / 0.93, cost 0.15 / 0.13
+    #                             (the 480k run continued with chpo train --resume, 23.8 min
+    #                             in all; README "Baselines" has the uninterrupted run);
+    #                             alpha 0.9 1.84 / 1.75, success 1.00 / 0.95 (31.4 min)
+    #   Advantage learning (pdqn_advantage_alpha, Bellemare et al. 2016) widens the action
+    #   gap (median 0.074, speed at target entry 2.8) and brings the take-off forward, but at
+    #   960k the plain P-DQN of Xiong et al. learns to stop too (its gap still at median
+    #   0.018) and alpha 0.9 adds +0.16 / +0.06, within the noise, for ~30 % more update
+    #   time. So the default stays the published method; alpha is an option.
+    # * Tried for PDQN-Rco at 240k (seed 0, plain target; eval seeds 0 / 1): n_step 10 made
+    #   the critic pessimistic (mean Q -0.44; the 1M replay keeps the near-random behaviour
+    #   of the first 50k steps, whose 10-step returns enter the targets) and the greedy policy
+    #   timid (replay median speed 0.9, target reached in 6% of episodes): -1.14 / -1.07,
+    #   success 0.03 / 0; MP-DQN's epsilon_end 0.01: -0.70 / -0.59, success 0.05 / 0.05.
     # * greedy_fraction 0.25: a quarter of the envs act greedily so that the multiplier
     #   follows the learned policy's cost (PDQN-Rco's greedy cost was 1.45-1.55 while its
     #   exploring cost, ~0.8, kept lambda at 0); 4 of 16 envs give ~5 greedy episodes per
@@ -94,16 +120,17 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
 
 ALGO_TASK_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {
     # Off-policy budgets: chosen to finish in at most ~15 minutes alone with one torch thread
-    # on this 2-core machine (benchmarks/baseline_results.sh). Moving: PADDPG-Lag 800k steps
+    # on this 2-core machine (benchmarks/baseline_results.sh), except PDQN-Rco on Moving,
+    # whose learning takes off only after ~550k steps (OFFPOLICY_DEFAULTS' comment): 960k
+    # steps, ~24 min with one other training on the machine. Moving: PADDPG-Lag 800k steps
     # (62k updates, 9.3 min; its training success was still rising at 400k: 0.57; held-out
     # 1.19 / 1.45 at 800k against 1.04 / 1.21 at 400k, that one without greedy envs),
-    # PDQN-Rco 480k (75k three-pass updates, 12 min; -0.19 / -0.24 against -0.40 / -0.51
-    # at 240k, that one without greedy envs).
+    # PDQN-Rco 960k (150k three-pass updates; 1.68 / 1.68 against -0.19 / -0.24 at 480k).
     # They collect with 16 envs x 200 steps per epoch on every task (an epoch is only
     # their logging period and the multiplier's update period).
     **{(algo, task): {**OFFPOLICY_DEFAULTS[algo], "total_steps": steps, "num_envs": 16,
                       "rollout_steps": 200}
-       for algo, moving_steps in (("paddpg-lag", 800_000), ("pdqn-rco", 480_000))
+       for algo, moving_steps in (("paddpg-lag", 800_000), ("pdqn-rco", 960_000))
        for task, steps in (("moving", moving_steps), ("sliding", 150_000),
                            ("hardmove", 100_000), ("parking", 100_000))},
 }
