@@ -39,6 +39,7 @@ def main() -> int:
     import rclpy
     from chpo_msgs.msg import Observation
     from rclpy.executors import ExternalShutdownException
+    from rclpy.impl.implementation_singleton import rclpy_implementation
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     topic, count = sys.argv[1], int(sys.argv[2])
@@ -77,6 +78,11 @@ def main() -> int:
             rclpy.spin_once(node, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except rclpy_implementation.RCLError:
+        # SIGTERM's shutdown can land between rclpy.ok() and the wait set that spin_once
+        # builds ("the given context is not valid"): that is the requested stop.
+        if rclpy.ok():
+            raise
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
