@@ -11,8 +11,9 @@
 #   algo        steps  train   eval seed  reward          cost            success  lambda
 #   paddpg-lag  800k   560 s   0          1.190 +- 1.027  0.150 +- 0.357  0.75     0.0
 #                              1          1.448 +- 0.804  0.200 +- 0.458  0.85
-#   pdqn-rco    480k   720 s   0         -0.190 +- 0.782  0.675 +- 1.191  0.125    0.0
-#                              1         -0.244 +- 0.790  0.925 +- 1.929  0.125
+#   pdqn-rco    960k   1609 s  0          1.676 +- 0.818  0.150 +- 0.357  0.95     0.0
+#                              1          1.682 +- 0.714  0.125 +- 0.331  0.93
+# (PDQN-Rco at its previous 480k budget: -0.190 +- 0.782 / -0.244 +- 0.790, success 0.125.)
 # Before n-step targets and the greedy envs (commit 67054e5): PADDPG-Lag
 # -0.22 / -0.38 (eval seeds 0 / 1) at 400k, PDQN-Rco -0.85 / -0.77 at cost 1.55 / 1.45 at
 # 240k. The measurements behind each default are in chpo_core/config.py (OFFPOLICY_DEFAULTS).
