@@ -75,26 +75,37 @@ def assert_same_weights(a: dict, b: dict) -> None:
         assert torch.equal(a[name], b[name]), name
 
 
+def params(**values) -> list[Parameter]:
+    return [Parameter(k, value=v) for k, v in values.items()]
+
+
+def training_nodes(context, out_dir, train: dict, namespaces: list[str], *,
+                   learner: dict | None = None, policy: dict | None = None) -> tuple:
+    """Learner, recorder, policy and one sim per namespace of an in-process lockstep
+    training graph (the sims seeded as headless ``CHPO`` seeds its envs); ``learner`` /
+    ``policy``: extra parameters of those nodes."""
+    learner_node = LearnerNode(context=context, parameter_overrides=params(
+        env_namespaces=namespaces, out_dir=str(out_dir), tensorboard=False, stats_period=0.0,
+        **train, **(learner or {})))
+    recorder = RecorderNode(context=context, parameter_overrides=params(
+        env_namespaces=namespaces, record_bag=False, stats_period=0.0))
+    policy_node = PolicyNode(context=context, parameter_overrides=params(
+        env_namespaces=namespaces, wait_for_action_subscribers=2, stats_period=0.0, **train,
+        **(policy or {})))
+    sims = [SimNode(context=context, namespace=ns, parameter_overrides=params(
+        task=TASK, seed=TRAIN_SEED_STRIDE * SEED + i, training_mode=True,
+        wait_for_subscribers=2, stats_period=0.0)) for i, ns in enumerate(namespaces)]
+    return learner_node, recorder, policy_node, sims
+
+
 @pytest.mark.parametrize("num_envs", [1, 2])
 def test_lockstep_training_through_the_nodes_equals_headless(context, tmp_path,
                                                              num_envs) -> None:
     train = tiny(num_envs)
     namespaces = [f"/env_{i}" for i in range(num_envs)]
-
-    def p(**values):
-        return [Parameter(k, value=v) for k, v in values.items()]
-
     executor = make_executor("single", context)
-    learner = LearnerNode(context=context, parameter_overrides=p(
-        env_namespaces=namespaces, out_dir=str(tmp_path / "run"), tensorboard=False,
-        stats_period=0.0, **train))
-    recorder = RecorderNode(context=context, parameter_overrides=p(
-        env_namespaces=namespaces, record_bag=False, stats_period=0.0))
-    policy = PolicyNode(context=context, parameter_overrides=p(
-        env_namespaces=namespaces, wait_for_action_subscribers=2, stats_period=0.0, **train))
-    sims = [SimNode(context=context, namespace=ns, parameter_overrides=p(
-        task=TASK, seed=TRAIN_SEED_STRIDE * SEED + i, training_mode=True,
-        wait_for_subscribers=2, stats_period=0.0)) for i, ns in enumerate(namespaces)]
+    learner, recorder, policy, sims = training_nodes(context, tmp_path / "run", train,
+                                                     namespaces)
     listener = rclpy.create_node("test_updates", context=context)
     updates: list = []
     listener.create_subscription(PolicyUpdate, "/policy_update",
@@ -179,23 +190,11 @@ def test_the_learner_reports_an_env_that_stops_mid_epoch(context, tmp_path,
     after its ``stall_timeout`` and, with ``exit_on_stall``, exits with code 3, epoch 1 on
     disk."""
     train = tiny(2, rollout_steps=32, epochs=3)
-    namespaces = ["/env_0", "/env_1"]
-
-    def p(**values):
-        return [Parameter(k, value=v) for k, v in values.items()]
-
     executor = make_executor("single", context)
-    learner = LearnerNode(context=context, parameter_overrides=p(
-        env_namespaces=namespaces, out_dir=str(tmp_path / "run"), tensorboard=False,
-        stats_period=0.0, stall_timeout=1.0, exit_on_stall=exit_on_stall, **train))
-    recorder = RecorderNode(context=context, parameter_overrides=p(
-        env_namespaces=namespaces, record_bag=False, stats_period=0.0))
-    policy = PolicyNode(context=context, parameter_overrides=p(
-        env_namespaces=namespaces, wait_for_action_subscribers=2, stats_period=0.0,
-        stall_timeout=0.3, **train))
-    sims = [SimNode(context=context, namespace=ns, parameter_overrides=p(
-        task=TASK, seed=TRAIN_SEED_STRIDE * SEED + i, training_mode=True,
-        wait_for_subscribers=2, stats_period=0.0)) for i, ns in enumerate(namespaces)]
+    learner, recorder, policy, sims = training_nodes(
+        context, tmp_path / "run", train, ["/env_0", "/env_1"],
+        learner={"stall_timeout": 1.0, "exit_on_stall": exit_on_stall},
+        policy={"stall_timeout": 0.3})
     nodes = [learner, recorder, policy, *sims]
     for node in nodes:
         executor.add_node(node)
