@@ -193,7 +193,7 @@ class ReplayBuffer:
         for name, a in self._stored().items():
             blank = np.nan if name.startswith("mc_") else 0
             if name not in state:  # a checkpoint from before the Monte-Carlo returns
-                a[:] = np.nan if name.startswith("mc_") else self.terminated.astype(bool)
+                a[:] = blank if name.startswith("mc_") else self.terminated.astype(bool)
                 continue
             a[:size] = state[name].numpy()
             a[size:] = blank

@@ -339,17 +339,16 @@ class LearnerNode(ChpoNode):
         names = list(self.env_index)
         what = ", ".join(f"{names[i]} ({counts[i]}/{self.assembler.rollout_steps}, idle "
                          f"{watch.idle_seconds(i, now):.0f} s)" for i in stalled)
+        head = f"epoch {self.algo.epoch + 1} stalled: no usable transition from {what}; "
         if self.cfg.exit_on_stall:
             self.get_logger().error(
-                f"epoch {self.algo.epoch + 1} stalled: no usable transition from {what}; "
-                f"exiting (exit_on_stall). {self.out / CHECKPOINT_NAME} holds epoch "
+                f"{head}exiting (exit_on_stall). {self.out / CHECKPOINT_NAME} holds epoch "
                 f"{self.algo.epoch}; resume:={self.out} continues from it with the envs given")
             self.exit_code = EXIT_STALLED
             self.finished = True
             return
         self.get_logger().error(
-            f"epoch {self.algo.epoch + 1} stalled: no usable transition from {what}; "
-            f"waiting for it. Restart its sim or bridge (episode ids must continue, "
+            f"{head}waiting for it. Restart its sim or bridge (episode ids must continue, "
             f"docs/robot_bridge.md), or stop and continue without it with "
             f"resume:={self.out}")
 
