@@ -24,6 +24,12 @@ ALGOS = ("chpo", "hpo", "hppo-lag", "paddpg-lag", "pdqn-rco")
 LAGRANGIAN_ALGOS = ("hppo-lag", "paddpg-lag", "pdqn-rco")
 """Algorithms with a Lagrange multiplier (:mod:`chpo_core.lagrange`)."""
 
+OFFPOLICY_ALGOS = ("paddpg-lag", "pdqn-rco")
+"""Algorithms that learn from a replay buffer (:mod:`chpo_core.offpolicy`)."""
+
+ROLLOUT_ACTORS = ("torch", "numpy")
+"""Choices of ``TrainConfig.rollout_actor``."""
+
 TASK_DEFAULTS: dict[str, dict[str, Any]] = {
     # Table 2: minibatch 320 for Moving/Sliding, 64 for HardMove/Parking. Every rollout is
     # 3200 env steps (DI-engine's HPPO); its shape is per task. The paper's estimator
@@ -194,6 +200,11 @@ class TrainConfig:
     """Running mean/std observation normalisation (frozen within an epoch)."""
     log_std_init: float = math.log(0.3)
     """Initial log-std of the continuous actor (learned, state-independent)."""
+    rollout_actor: str = "torch"
+    """On-policy algorithms: what acts during rollouts. ``torch``: the actor-critic's own
+    ``act``; ``numpy``: its two actors in numpy (``chpo_core.numpy_actor``, the same
+    distribution, other floats and draws; ~3x cheaper per call at a few envs, the ROS policy
+    node's fast path). Headless and ROS runs with the same value give the same policy."""
     switch_margin: float = 0.0
     """eta: a reward update needs every cost estimate <= limit + eta (Algorithm 1)."""
     cost_step_reward_weight: float = 0.0
@@ -339,6 +350,12 @@ class TrainConfig:
             value = getattr(self, name)
             if not (value >= 0 and math.isfinite(value)):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        if self.rollout_actor not in ROLLOUT_ACTORS:
+            raise ValueError(f"rollout_actor must be one of {ROLLOUT_ACTORS}, got "
+                             f"{self.rollout_actor!r}")
+        if self.rollout_actor != "torch" and self.algo in OFFPOLICY_ALGOS:
+            raise ValueError(f"rollout_actor {self.rollout_actor!r} is for the on-policy "
+                             f"algorithms; {self.algo} acts with its own networks")
         if self.lagrange_method not in ("adam", "pid"):
             raise ValueError(f"lagrange_method must be 'adam' or 'pid', got "
                              f"{self.lagrange_method!r}")

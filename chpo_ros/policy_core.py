@@ -6,7 +6,9 @@ every verified weight update; it returns the ``(env index, ActionData)`` pairs t
 
 **Answers.** A non-terminal ``Observation(e, k)`` is answered with ``HybridAction(e, k)``:
 ``k, p`` from :meth:`HybridActorCritic.act` (sampled with the core's ``torch.Generator``
-seeded with ``seed``, or the mode when ``deterministic``), its behaviour log-probabilities,
+seeded with ``seed``, or the mode when ``deterministic``; with ``rollout_actor="numpy"``,
+from :class:`~chpo_core.numpy_actor.NumpyActor` and its own generator, as headless
+rollouts with that setting), its behaviour log-probabilities,
 the current ``policy_version`` and ``source = SOURCE_POLICY``. Terminal observations are
 never answered. A newer observation of an env replaces a pending (unanswered) one.
 
@@ -55,8 +57,10 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
+from chpo_core.config import ROLLOUT_ACTORS
 from chpo_core.distributions import LOG_SQRT_2PI
 from chpo_core.networks import CONTINUOUS_ACTOR, DISCRETE_ACTOR
+from chpo_core.numpy_actor import ActorSample, NumpyActor, sample_rng
 from chpo_core.policy import HybridActorCritic
 from chpo_ros.conversions import SOURCE_POLICY, ActionData, ObservationData
 
@@ -212,7 +216,7 @@ class PolicyCore:
     def __init__(self, model: HybridActorCritic, num_envs: int, *, version: int = 0,
                  seed: int = 0, deterministic: bool = False, rollout_steps: int = 0,
                  batch_envs: bool = False, wait_for_update: bool = False,
-                 stall_timeout: float = 0.0):
+                 stall_timeout: float = 0.0, rollout_actor: str = "torch"):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if rollout_steps < 0:
@@ -224,11 +228,17 @@ class PolicyCore:
         """When the incomplete batch got its first pending observation (batching)."""
         self._absent: set[int] = set()
         """Envs left out of a partial batch, not waited for until they send again."""
+        if rollout_actor not in ROLLOUT_ACTORS:
+            raise ValueError(f"rollout_actor must be one of {ROLLOUT_ACTORS}, got "
+                             f"{rollout_actor!r}")
         self.model = model
-        self.actor = LeanActor(model)
+        self.actor: LeanActor | NumpyActor = (NumpyActor(model) if rollout_actor == "numpy"
+                                              else LeanActor(model))
         self.num_envs = num_envs
         self.version = int(version)
         self.generator = torch.Generator().manual_seed(int(seed))
+        self.rng = sample_rng(int(seed))
+        """The numpy actor's draws (headless ``CHPO.numpy_sample_rng``)."""
         self.deterministic = bool(deterministic)
         self.rollout_steps = int(rollout_steps)
         self.batch_envs = bool(batch_envs)
@@ -357,7 +367,10 @@ class PolicyCore:
         rows = [self._pending[i] for i in envs]
         assert all(r is not None for r in rows)
         obs = np.stack([r.obs for r in rows])  # type: ignore[union-attr]
-        out = self.actor.act(obs, deterministic=self.deterministic, generator=self.generator)
+        if isinstance(self.actor, NumpyActor):
+            out: ActBatch | ActorSample = self.actor.act(obs, self.deterministic, self.rng)
+        else:
+            out = self.actor.act(obs, self.deterministic, self.generator)
         self.stats.act_calls += 1
         answers = []
         for j, (i, row) in enumerate(zip(envs, rows, strict=True)):

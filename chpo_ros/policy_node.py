@@ -23,7 +23,9 @@ waits until its action publisher has matched ``wait_for_action_subscribers`` sub
 weights between answers, after the file's sha256 matched the message (the bytes that were
 hashed are the bytes loaded, with ``weights_only=True``); a wrong digest, an unreadable
 file or a network of another shape is logged and ignored. Sampling uses a
-``torch.Generator`` seeded with ``seed`` (headless ``CHPO.sample_generator``).
+``torch.Generator`` seeded with ``seed`` (headless ``CHPO.sample_generator``); with
+``rollout_actor:=numpy`` the numpy actor acts, with the numpy generator headless rollouts
+with that setting use (``CHPO.numpy_sample_rng``).
 """
 
 from __future__ import annotations
@@ -197,7 +199,8 @@ class PolicyNode(ChpoNode):
             model, len(namespaces), version=version, seed=seed, deterministic=deterministic,
             rollout_steps=self.train_cfg.rollout_steps if train and self.train_cfg else 0,
             batch_envs=train and cfg.batch_envs, wait_for_update=train and cfg.wait_for_learner,
-            stall_timeout=cfg.stall_timeout)
+            stall_timeout=cfg.stall_timeout,
+            rollout_actor=(self.train_cfg or params).rollout_actor)
 
         self.envs: list[_Env] = []
         for i, ns in enumerate(namespaces):

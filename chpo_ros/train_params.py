@@ -26,7 +26,7 @@ import typing
 from pathlib import Path
 from typing import Any
 
-from chpo_core.config import ALGOS, TrainConfig, field_docs
+from chpo_core.config import ALGOS, ROLLOUT_ACTORS, TrainConfig, field_docs
 from chpo_core.tasks import TASK_NAMES
 from chpo_core.tasks.zones import COST_MODES, LAYOUTS
 from chpo_ros.params import option
@@ -64,7 +64,7 @@ NONE_SENTINEL = _optional_fields()
 """Value that stands for ``None`` per optional field (any negative value does)."""
 
 _CHOICES = {"task": TASK_NAMES, "algo": ALGOS, "cost_mode": COST_MODES,
-            "zone_layout": LAYOUTS}
+            "zone_layout": LAYOUTS, "rollout_actor": ROLLOUT_ACTORS}
 
 
 def _make_train_params(name: str, runtime: frozenset[str]) -> type:

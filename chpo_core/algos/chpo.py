@@ -53,6 +53,7 @@ from chpo_core.losses import (
     value_loss,
 )
 from chpo_core.networks import CONTINUOUS_ACTOR, REWARD_CRITIC
+from chpo_core.numpy_actor import NumpyActor, sample_rng
 from chpo_core.policy import HybridActorCritic, PolicyOutput
 from chpo_core.tasks import HybridVectorEnv, make_task
 
@@ -111,6 +112,9 @@ class CHPO:
                                        normalize_obs=cfg.normalize_obs)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.learning_rate, eps=1e-5)
         self.sample_generator = torch.Generator().manual_seed(cfg.seed)
+        # rollout_actor "numpy": the same policy acted in numpy, with its own generator
+        self.numpy_actor = NumpyActor(self.model) if cfg.rollout_actor == "numpy" else None
+        self.numpy_sample_rng = sample_rng(cfg.seed)
         self.shuffle_rng = np.random.default_rng(cfg.seed)
         self.buffer = RolloutBuffer(self.rollout_steps, self.num_envs, spec.obs_dim,
                                     spec.num_params, spec.num_costs)
@@ -130,8 +134,10 @@ class CHPO:
     def collect_rollout(self) -> tuple[RolloutBatch, dict[str, Any]]:
         """Run the current policy for one epoch; returns the batch and episode statistics."""
         episodes = EpisodeTally()
+        if self.numpy_actor is not None:
+            self.numpy_actor.refresh()  # the weights and normaliser of this epoch's policy
         for t in range(self.rollout_steps):
-            out = self.model.act(self.obs, generator=self.sample_generator)
+            out = self.rollout_act(self.obs)
             step = self.env.step(out.k, out.p)
             ended = np.flatnonzero(step.info["done"])
             if ended.size:
@@ -142,6 +148,14 @@ class CHPO:
                              step.truncated, step.info["final_obs"])
             self.obs = step.obs
         return self.finish_rollout(self.obs, episodes)
+
+    def rollout_act(self, obs: np.ndarray) -> PolicyOutput:
+        """The behaviour policy's sampled actions and the critics' values of ``obs``."""
+        if self.numpy_actor is None:
+            return self.model.act(obs, generator=self.sample_generator)
+        a = self.numpy_actor.act(obs, rng=self.numpy_sample_rng)
+        return PolicyOutput(a.k, a.p, a.log_prob_discrete, a.log_prob_continuous,
+                            *self.model.values(obs))
 
     def record_step(self, t: int, obs: np.ndarray, action: PolicyOutput, reward: np.ndarray,
                     cost: np.ndarray, terminated: np.ndarray, truncated: np.ndarray,
@@ -383,6 +397,7 @@ class CHPO:
                          "cost_updates": self.cost_updates},
             "env": env_state_dict(self.env, self.obs),
             "rng": {"sample": self.sample_generator.get_state(),
+                    "numpy_sample": self.numpy_sample_rng.bit_generator.state,
                     "shuffle": self.shuffle_rng.bit_generator.state,
                     "torch": torch.get_rng_state()},
             "cost_estimator": self.cost_estimator.state_dict(),
@@ -400,6 +415,8 @@ class CHPO:
         self.obs = load_env_state(self.env, state["env"])
         self.sample_generator.set_state(state["rng"]["sample"])
         self.shuffle_rng.bit_generator.state = state["rng"]["shuffle"]
+        if "numpy_sample" in state["rng"]:  # absent from checkpoints before rollout_actor
+            self.numpy_sample_rng.bit_generator.state = state["rng"]["numpy_sample"]
         torch.set_rng_state(state["rng"]["torch"])
         self.cost_estimator.load_state_dict(state["cost_estimator"])
         self.recent_returns.clear()

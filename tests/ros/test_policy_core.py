@@ -8,6 +8,7 @@ import torch
 
 pytest.importorskip("chpo_msgs.msg")
 
+from chpo_core.numpy_actor import NumpyActor, sample_rng
 from chpo_core.policy import HybridActorCritic
 from chpo_ros.conversions import SOURCE_POLICY, ObservationData
 from chpo_ros.policy_core import EpisodeMeter, LeanActor, NetworkShape, PolicyCore
@@ -47,6 +48,19 @@ def test_answers_echo_ids_and_match_model_act_with_the_same_generator() -> None:
     assert core.stats.terminal == 1 and core.stats.answered == 5
     assert core.observe(0, obs(2, 3)) == []  # an old observation
     assert core.stats.old_observations == 1
+
+
+def test_numpy_rollout_actor_answers_as_the_headless_numpy_actor() -> None:
+    core = PolicyCore(model(), 1, seed=11, rollout_actor="numpy")
+    ref, rng = NumpyActor(model()), sample_rng(11)
+    for k in range(5):
+        (_, a), = core.observe(0, obs(2, k))
+        want = ref.act(obs(2, k).obs[None], rng=rng)
+        assert a.discrete == want.k[0] and np.array_equal(a.params, want.p[0])
+        assert a.log_prob_discrete == want.log_prob_discrete[0]
+        assert a.log_prob_continuous == want.log_prob_continuous[0]
+    with pytest.raises(ValueError, match="rollout_actor must be one of"):
+        PolicyCore(model(), 1, rollout_actor="onnx")
 
 
 @pytest.mark.parametrize("task", ["moving", "hardmove"])

@@ -29,6 +29,7 @@ from rclpy.qos import QoSProfile
 from chpo_core.algos.chpo import CHPO, TRAIN_SEED_STRIDE
 from chpo_core.checkpoint import load_checkpoint, save_checkpoint, sha256_of
 from chpo_core.config import TrainConfig
+from chpo_core.numpy_actor import NumpyActor
 from chpo_ros import conversions as cv
 from chpo_ros import interfaces as itf
 from chpo_ros.graph import evaluation_graph, training_graph
@@ -98,10 +99,11 @@ def training_nodes(context, out_dir, train: dict, namespaces: list[str], *,
     return learner_node, recorder, policy_node, sims
 
 
-@pytest.mark.parametrize("num_envs", [1, 2])
-def test_lockstep_training_through_the_nodes_equals_headless(context, tmp_path,
-                                                             num_envs) -> None:
-    train = tiny(num_envs)
+@pytest.mark.parametrize(("num_envs", "rollout_actor"),
+                         [(1, "torch"), (2, "torch"), (2, "numpy")])
+def test_lockstep_training_through_the_nodes_equals_headless(context, tmp_path, num_envs,
+                                                             rollout_actor) -> None:
+    train = {**tiny(num_envs), "rollout_actor": rollout_actor}
     namespaces = [f"/env_{i}" for i in range(num_envs)]
     executor = make_executor("single", context)
     learner, recorder, policy, sims = training_nodes(context, tmp_path / "run", train,
@@ -123,6 +125,7 @@ def test_lockstep_training_through_the_nodes_equals_headless(context, tmp_path,
         for node in nodes:
             node.destroy_node()
     algo, rows = headless(train, num_envs)
+    assert isinstance(policy.core.actor, NumpyActor) == (rollout_actor == "numpy")
     assert_same_weights(learner.algo.model.state_dict(), algo.model.state_dict())
     assert_same_weights(policy.core.model.state_dict(), algo.model.state_dict())
     assert learner.algo.global_step == algo.global_step

@@ -1,0 +1,151 @@
+"""The numpy actor (``rollout_actor="numpy"``): the torch policy's distribution in numpy.
+
+Its floats are not torch's (another matmul), so these tests compare within float32
+rounding, check the sampled frequencies against the probabilities, and show that a headless
+run with it is reproducible and resumes bit for bit (the ROS equivalence with it is in
+``tests/ros/test_ros_training.py``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from test_chpo import assert_rows_equal, assert_states_equal, model_state, tiny
+
+from chpo_core.algos.chpo import CHPO
+from chpo_core.config import TrainConfig
+from chpo_core.numpy_actor import NumpyActor, sample_rng
+from chpo_core.policy import HybridActorCritic
+from chpo_core.tasks import make_task
+
+
+def sharp_model(task: str = "moving", seed: int = 0) -> HybridActorCritic:
+    """A network whose logits and means are far from the initial near-uniform ones, and a
+    normaliser that is not the identity."""
+    torch.manual_seed(seed)
+    spec = make_task(task).spec
+    model = HybridActorCritic(spec.obs_dim, spec.num_discrete, spec.num_params, spec.num_costs,
+                              spec.param_mask)
+    with torch.no_grad():
+        for w in model.net.weights:
+            w.mul_(3.0)
+        model.log_std.add_(torch.linspace(-0.5, 0.5, spec.num_params))
+    model.normalizer.update(np.random.default_rng(seed).normal(0.3, 2.0, (64, spec.obs_dim)))
+    return model
+
+
+def observations(model: HybridActorCritic, n: int = 64, seed: int = 1) -> np.ndarray:
+    return np.random.default_rng(seed).normal(size=(n, model.obs_dim)).astype(np.float32)
+
+
+@pytest.mark.parametrize("task", ["moving", "parking"])
+def test_forward_and_log_probs_match_the_torch_policy(task) -> None:
+    model = sharp_model(task)
+    obs = observations(model)
+    actor = NumpyActor(model)
+    log_pi, mean = actor.forward(obs)
+    with torch.no_grad():
+        dist, _, _ = model(torch.from_numpy(obs))
+        np.testing.assert_allclose(log_pi, dist.logits.double().numpy(), atol=2e-5)
+        np.testing.assert_allclose(mean, dist.mean.numpy(), atol=2e-6)
+        assert np.ptp(dist.probs.numpy(), axis=1).max() > 0.5  # the logits are not flat
+        out = actor.act(obs, rng=sample_rng(0))
+        log_d, log_c = dist.log_prob(torch.from_numpy(out.k), torch.from_numpy(out.p))
+    assert out.k.dtype == np.int64 and out.p.dtype == np.float32
+    assert out.log_prob_discrete.dtype == out.log_prob_continuous.dtype == np.float64
+    np.testing.assert_allclose(out.log_prob_discrete, log_d.double().numpy(), atol=2e-5)
+    np.testing.assert_allclose(out.log_prob_continuous, log_c.double().numpy(), atol=2e-5)
+    mode = actor.act(obs, deterministic=True)
+    np.testing.assert_array_equal(mode.k, dist.mode()[0].numpy())
+    np.testing.assert_array_equal(mode.p, mean)
+
+
+def test_normalised_input_is_torch_bit_for_bit() -> None:
+    model = sharp_model()
+    obs = observations(model) * 40  # some entries clip
+    actor = NumpyActor(model)
+    x = ((obs - actor.obs_mean) / actor.obs_denom).clip(-actor.clip, actor.clip)
+    with torch.no_grad():
+        expected = model.normalizer(torch.from_numpy(obs)).numpy()
+    assert (np.abs(expected) == actor.clip).any()
+    np.testing.assert_array_equal(x.astype(np.float32), expected)
+
+
+def test_samples_follow_the_policy_distribution() -> None:
+    model = sharp_model()
+    actor = NumpyActor(model)
+    one = observations(model, 1)
+    n = 40_000
+    out = actor.act(np.repeat(one, n, axis=0), rng=sample_rng(3))
+    log_pi, mean = actor.forward(one)
+    probs = np.exp(log_pi[0])
+    freq = np.bincount(out.k, minlength=model.num_discrete) / n
+    # within 4.5 standard errors per action (a wrong inverse CDF shifts one by far more)
+    assert np.all(np.abs(freq - probs) <= 4.5 * np.sqrt(probs * (1 - probs) / n)), (freq, probs)
+    std = model.log_std.exp().detach().numpy()
+    z = (out.p - mean) / std
+    np.testing.assert_allclose(z.mean(axis=0), 0.0, atol=4.5 / np.sqrt(n))
+    np.testing.assert_allclose(z.std(axis=0), 1.0, atol=0.02)
+    again = actor.act(np.repeat(one, n, axis=0), rng=sample_rng(3))
+    np.testing.assert_array_equal(again.p, out.p)  # same seed, same draws
+    other = actor.act(np.repeat(one, n, axis=0), rng=sample_rng(4))
+    assert not np.array_equal(other.p, out.p)
+
+
+def test_refresh_reads_new_weights() -> None:
+    model = sharp_model()
+    obs = observations(model, 4)
+    actor = NumpyActor(model)
+    before = actor.forward(obs)[1]
+    with torch.no_grad():
+        model.net.biases[0].add_(0.5)
+    np.testing.assert_array_equal(actor.forward(obs)[1], before)  # a copy until refresh
+    actor.refresh()
+    assert not np.allclose(actor.forward(obs)[1], before)
+
+
+def test_headless_rollouts_with_the_numpy_actor() -> None:
+    cfg = tiny("hardmove", rollout_actor="numpy")
+    a = CHPO(cfg)
+    a.train_epoch()  # new weights and normaliser: the next rollout must act with them
+    a.start_rollout()
+    a.collect_rollout()
+    buf = a.buffer
+    obs = torch.from_numpy(buf.obs.reshape(-1, buf.obs.shape[-1]))
+    with torch.no_grad():
+        dist, v_r, _ = a.model(obs)
+        log_d, log_c = dist.log_prob(torch.from_numpy(buf.k.reshape(-1)),
+                                     torch.from_numpy(buf.p.reshape(-1, buf.p.shape[-1])))
+    # the stored behaviour log-probs are the policy's up to float32 rounding (the first PPO
+    # ratio of the next update is 1); the values are the torch critics'
+    np.testing.assert_allclose(buf.log_prob_discrete.reshape(-1), log_d.numpy(), atol=2e-5)
+    np.testing.assert_allclose(buf.log_prob_continuous.reshape(-1), log_c.numpy(), atol=2e-5)
+    np.testing.assert_array_equal(buf.values_reward.reshape(-1), v_r.double().numpy())
+    # the torch actor draws other actions from the same seed, in the same envs
+    b, c = CHPO(cfg), CHPO(tiny("hardmove"))
+    for algo in (b, c):
+        algo.start_rollout()
+        algo.collect_rollout()
+    assert np.array_equal(b.buffer.obs[0], c.buffer.obs[0])
+    assert not np.array_equal(b.buffer.p, c.buffer.p)
+
+
+def test_numpy_actor_run_is_reproducible_and_resumes_bit_for_bit(tmp_path) -> None:
+    cfg = tiny("moving", rollout_actor="numpy")
+    a, b = CHPO(cfg), CHPO(cfg)
+    rows = [a.train_epoch() for _ in range(2)]
+    assert_rows_equal(rows, [b.train_epoch() for _ in range(2)])
+    path = tmp_path / "checkpoint.pt"
+    torch.save(a.state_dict(), path)
+    resumed = CHPO(cfg)
+    resumed.load_state_dict(torch.load(path, weights_only=True))
+    assert_rows_equal([a.train_epoch()], [resumed.train_epoch()])
+    assert_states_equal(model_state(a), model_state(resumed))
+
+
+def test_rollout_actor_is_validated() -> None:
+    with pytest.raises(ValueError, match="rollout_actor must be one of"):
+        TrainConfig(rollout_actor="jax")
+    with pytest.raises(ValueError, match="rollout_actor 'numpy' is for the on-policy"):
+        TrainConfig(algo="pdqn-rco", rollout_actor="numpy")
