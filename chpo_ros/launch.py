@@ -42,6 +42,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from chpo_ros.cpu_latency import DEVICE, CpuLatencyRequest
 from chpo_ros.graph import NODE_KINDS, GraphSpec, Instance, load_graph
 
 PREFIX = "chpo-launch:"
@@ -508,6 +509,10 @@ def main(args: list[str] | None = None) -> int:
                         help="stop after this many seconds once ready (0: no limit)")
     parser.add_argument("--ready-timeout", type=float, help="seconds to wait for readiness")
     parser.add_argument("--stop-timeout", type=float, help="seconds between SIGTERM and SIGKILL")
+    parser.add_argument("--cpu-latency-us", type=int, metavar="US",
+                        help="hold a maximum CPU wake-up latency while the graph runs "
+                        "(/dev/cpu_dma_latency, Linux PM QoS; 0 keeps idle CPUs polling: "
+                        "faster lockstep, more power; needs root; chpo_ros/cpu_latency.py)")
     parser.add_argument("--print", action="store_true", dest="print_only",
                         help="print the node instances and exit")
     opts = parser.parse_args(args)
@@ -520,9 +525,18 @@ def main(args: list[str] | None = None) -> int:
         for inst in graph.instances():
             print(f"{inst.fqn}: {inst.spec.executable or inst.spec.cmd} {inst.params}")
         return 0
-    if opts.composed:
-        return run_composed(graph, executor_kind=opts.executor, duration=opts.duration)
-    return run_processes(graph, duration=opts.duration)
+    with contextlib.ExitStack() as stack:
+        if opts.cpu_latency_us is not None:
+            try:
+                stack.enter_context(CpuLatencyRequest(opts.cpu_latency_us))
+            except (ValueError, OSError) as err:
+                say(f"error: --cpu-latency-us {opts.cpu_latency_us}: {err}")
+                return 1
+            say(f"holding a CPU wake-up latency of at most {opts.cpu_latency_us} us "
+                f"({DEVICE})")
+        if opts.composed:
+            return run_composed(graph, executor_kind=opts.executor, duration=opts.duration)
+        return run_processes(graph, duration=opts.duration)
 
 
 if __name__ == "__main__":
