@@ -4,17 +4,19 @@
 A lockstep sim and policy block between messages. This measures, in one process and without
 ROS, the CPU time (``time.thread_time``) of the policy node's inference (``LeanActor.act``,
 stochastic, a fresh Moving network, one torch thread), of the sim's env step
-(``sim_nodes.backends.TaskBackend``, Moving with 4 zones) and of a plain numpy forward pass
-of the same network's discrete-actor member (for comparison only: not bit-identical to
-``model.act``). Each call is preceded by nothing, by a ``sleep`` or by a busy wait of the
-same length.
+(``sim_nodes.backends.TaskBackend``, Moving with 4 zones) and of the numpy actor
+(``chpo_core.numpy_actor.NumpyActor.act``, ``rollout_actor="numpy"``: the same
+distribution, numpy floats). Each call is preceded by nothing, by a ``sleep`` or by a busy
+wait of the same length. ``--cpu-latency-us 0`` holds a CPU wake-up latency request
+(``chpo_ros.cpu_latency``, needs root) for the whole run.
 
-    .venv/bin/python benchmarks/bench_cold_work.py [--calls 3000]
+    .venv/bin/python benchmarks/bench_cold_work.py [--calls 3000] [--cpu-latency-us 0]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 from collections.abc import Callable
@@ -27,6 +29,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from chpo_core.config import TrainConfig  # noqa: E402
+from chpo_core.numpy_actor import NumpyActor, sample_rng  # noqa: E402
+from chpo_ros.cpu_latency import CpuLatencyRequest  # noqa: E402
 from chpo_ros.policy_core import LeanActor  # noqa: E402
 from chpo_ros.policy_node import fresh_model  # noqa: E402
 from sim_nodes.backends import TaskBackend  # noqa: E402
@@ -60,41 +64,41 @@ def cpu_per_call(call: Callable[[], object], kind: str | None, gap: float, calls
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--calls", type=int, default=3000)
+    parser.add_argument("--cpu-latency-us", type=int, metavar="US",
+                        help="hold this CPU wake-up latency request (needs root)")
     opts = parser.parse_args()
+    with contextlib.ExitStack() as stack:
+        if opts.cpu_latency_us is not None:
+            stack.enter_context(CpuLatencyRequest(opts.cpu_latency_us))
+        measure(opts.calls, opts.cpu_latency_us)
+    return 0
+
+
+def measure(calls: int, cpu_latency_us: int | None) -> None:
     torch.set_num_threads(1)
     backend = TaskBackend.from_name("moving", {"num_zones": 4})
     obs = backend.reset(0)[None, :].astype(np.float32)
     params = np.zeros(backend.spec.num_params, np.float32)
-    actor = LeanActor(fresh_model(TrainConfig(task="moving")))
-    generator = torch.Generator().manual_seed(0)
+    model = fresh_model(TrainConfig(task="moving"))
+    actor, numpy_actor = LeanActor(model), NumpyActor(model)
+    generator, rng = torch.Generator().manual_seed(0), sample_rng(0)
 
     def env_step() -> None:
         step = backend.step(1, params, False)
         if step.terminated or step.truncated:
             backend.reset(None)
 
-    weights = [w[0].numpy() for w in actor.weights]  # member 0: the discrete actor
-    biases = [b[0].numpy() for b in actor.biases]
-    mean, denom = actor.obs_mean.numpy(), actor.obs_denom.numpy()
-
-    def numpy_forward() -> np.ndarray:
-        h = ((obs - mean) / denom).clip(-actor.clip, actor.clip).astype(np.float32)
-        for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
-            h = h @ w + b
-            if i < len(weights) - 1:
-                np.maximum(h, 0, out=h)
-        return h
-
     works = [("inference (LeanActor.act)", lambda: actor.act(obs, generator=generator)),
              ("env step (TaskBackend.step)", env_step),
-             ("numpy forward, one member", numpy_forward)]
-    print(f"CPU per call (us), mean of {opts.calls} calls, {time.strftime('%Y-%m-%d %H:%M')}")
+             ("inference (NumpyActor.act)", lambda: numpy_actor.act(obs, rng=rng))]
+    request = "none" if cpu_latency_us is None else f"{cpu_latency_us} us"
+    print(f"CPU per call (us), mean of {calls} calls, {time.strftime('%Y-%m-%d %H:%M')}, "
+          f"CPU wake-up latency request: {request}")
     print("| between calls | " + " | ".join(name for name, _ in works) + " |")
     print("|---|" + "---:|" * len(works))
     for label, kind, gap in GAPS:
-        row = [f"{cpu_per_call(call, kind, gap, opts.calls):.0f}" for _, call in works]
+        row = [f"{cpu_per_call(call, kind, gap, calls):.0f}" for _, call in works]
         print(f"| {label} | " + " | ".join(row) + " |")
-    return 0
 
 
 if __name__ == "__main__":

@@ -33,6 +33,7 @@ ROS_LOG_DIR for everything it starts (unless already set). Writes ``ros_lockstep
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import random
@@ -93,7 +94,7 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
         work = os.environ.get("BENCH_WORK") == "1"
         if role == "pong":
             pub = node.create_publisher(HybridAction, "/bench/pong", CONTROL)
-            act = _inference() if work else None
+            act = _inference(os.environ.get("BENCH_ACTOR", "torch")) if work else None
 
             def answer(msg: Observation) -> None:
                 k, p, log_d, log_c = 1, params, -1.0, -0.5
@@ -163,25 +164,31 @@ def _moving_backend() -> Any:
     return TaskBackend.from_name("moving", {"num_zones": 4})
 
 
-def _inference() -> Any:
-    """The policy node's ``LeanActor.act`` on a fresh Moving network, one torch thread."""
+def _inference(rollout_actor: str) -> Any:
+    """The policy node's inference on a fresh Moving network, one torch thread:
+    ``LeanActor.act`` (``rollout_actor`` torch) or ``NumpyActor.act`` (numpy)."""
     import torch
 
     from chpo_core.config import TrainConfig
+    from chpo_core.numpy_actor import NumpyActor, sample_rng
     from chpo_ros.policy_core import LeanActor
     from chpo_ros.policy_node import fresh_model
 
     torch.set_num_threads(1)
-    actor = LeanActor(fresh_model(TrainConfig(task="moving")))
+    model = fresh_model(TrainConfig(task="moving"))
+    if rollout_actor == "numpy":
+        numpy_actor, rng = NumpyActor(model), sample_rng(0)
+        return lambda obs: numpy_actor.act(obs, rng=rng)
+    actor = LeanActor(model)
     generator = torch.Generator().manual_seed(0)
     return lambda obs: actor.act(obs, generator=generator)
 
 
 def ping_pong(executor: str, duration: float, env: dict[str, str], listener: bool = False,
-              work: bool = False) -> dict[str, Any]:
+              work: bool = False, rollout_actor: str = "torch") -> dict[str, Any]:
     cmd = [sys.executable, __file__, "--role"]
     args = ["--executor", executor, "--window", str(duration)]
-    env = {**env, "BENCH_WORK": "1" if work else "0"}
+    env = {**env, "BENCH_WORK": "1" if work else "0", "BENCH_ACTOR": rollout_actor}
     others = [subprocess.Popen([*cmd, role, *args], env=env, stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL)
               for role in (["pong", "listen"] if listener else ["pong"])]
@@ -210,6 +217,7 @@ def ping_pong(executor: str, duration: float, env: dict[str, str], listener: boo
             proc.wait(timeout=15)
     if ping.returncode != 0 or result is None:
         raise RuntimeError(f"ping failed: {err[-2000:]}")
+    result["rollout_actor"] = rollout_actor
     return result
 
 
@@ -225,14 +233,14 @@ def cpu_seconds(pid: int) -> float:
 
 # ---------------------------------------------------------------------------- the graph
 def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[str, str],
-              composed: bool = False) -> dict[str, Any]:
+              composed: bool = False, rollout_actor: str = "torch") -> dict[str, Any]:
     import yaml
 
     from chpo_ros.graph import training_graph
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-ros-lockstep-"))
     train = {"rollout_steps": 60_000, "total_steps": 10**9, "torch_threads": 1,
-             "executor": executor}
+             "executor": executor, "rollout_actor": rollout_actor}
     graph = training_graph("moving", num_envs=num_envs, out_dir=str(tmp / "run"), train=train,
                            sim={"stats_period": window, "executor": executor},
                            record_bag=bag)
@@ -318,18 +326,19 @@ def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[
             "steps_per_s": sum(rates) / len(rates) * num_envs,
             "steps_per_s_per_env": min(rates),
             "p50_ms": max(p50), "p99_ms": max(p99), "bag": bag, "executor": executor,
-            "window_s": window, "composed": composed, "cpu_ms_per_step": cpu_ms,
+            "window_s": window, "composed": composed, "rollout_actor": rollout_actor,
+            "cpu_ms_per_step": cpu_ms,
             "cpu_ms_per_step_total": round(sum(cpu_ms.values()), 4)}
 
 
 def graph_run_retried(num_envs: int, window: float, executor: str, bag: bool,
-                      env: dict[str, str], composed: bool = False, attempts: int = 3
-                      ) -> dict[str, Any]:
+                      env: dict[str, str], composed: bool = False, rollout_actor: str = "torch",
+                      attempts: int = 3) -> dict[str, Any]:
     """:func:`graph_run`, again when no sim logged two statistics lines (under heavy load
     the EventsExecutor timers of a sim were seen to stop firing: docs/ros.md)."""
     for attempt in range(1, attempts + 1):
         try:
-            result = graph_run(num_envs, window, executor, bag, env, composed)
+            result = graph_run(num_envs, window, executor, bag, env, composed, rollout_actor)
             result["attempts"] = attempt
             return result
         except RuntimeError as err:
@@ -340,17 +349,19 @@ def graph_run_retried(num_envs: int, window: float, executor: str, bag: bool,
     raise AssertionError("unreachable")
 
 
-def write_results(results: dict[str, Any], out: Path) -> None:
+def write_results(results: dict[str, Any], out: Path, name: str = "ros_lockstep") -> None:
     out.mkdir(parents=True, exist_ok=True)
-    (out / "ros_lockstep.json").write_text(json.dumps(results, indent=2))
+    (out / f"{name}.json").write_text(json.dumps(results, indent=2))
     pp = results["ping_pong"]
+    latency = results.get("cpu_latency_us")
     lines = [
         "# Lockstep through the ROS nodes vs a bare rclpy ping-pong",
         "",
         f"Measured {results['date']} ({results['executor']} executor, {results['window_s']} s "
         f"windows, bag {'on' if results['bag'] else 'off'}; load average "
         f"{results['load_average']} at the start, {results.get('load_average_end')} at the "
-        f"end, 2 cores shared with other work).",
+        f"end, 2 cores shared with other work; CPU wake-up latency request: "
+        f"{'none' if latency is None else f'{latency} us'}).",
         "",
         "| run | env steps/s | round trip p50 | p99 | cost per step / ping-pong |",
         "|---|---:|---:|---:|---:|",
@@ -362,15 +373,16 @@ def write_results(results: dict[str, Any], out: Path) -> None:
         lines.append(f"| ping-pong + a listener on both topics | {ppl['per_s']:.0f} round trips/s"
                      f" | {ppl['p50_ms']:.3f} ms | {ppl['p99_ms']:.3f} ms | "
                      f"{ppl['mean_ms'] / pp['mean_ms']:.2f} |")
-    ppw = results.get("ping_pong_work")
-    if ppw:
-        lines.append(f"| ping-pong + the env step and the inference (the floor) | "
+    works = results.get("ping_pong_work", [])
+    for ppw in works:
+        lines.append(f"| ping-pong + the env step and the inference (the floor), "
+                     f"{ppw['rollout_actor']} actor | "
                      f"{ppw['per_s']:.0f} round trips/s | {ppw['p50_ms']:.3f} ms | "
                      f"{ppw['p99_ms']:.3f} ms | {ppw['mean_ms'] / pp['mean_ms']:.2f} |")
     for g in results["graphs"]:
         ratio = (1e3 / g["steps_per_s_per_env"]) / pp["mean_ms"]
-        lines.append(f"| sim x{g['envs']} + policy (+ recorder, learner)"
-                     f"{', composed' if g.get('composed') else ''} | "
+        lines.append(f"| sim x{g['envs']} + policy (+ recorder, learner), "
+                     f"{g['rollout_actor']} actor{', composed' if g.get('composed') else ''} | "
                      f"{g['steps_per_s']:.0f} | {g['p50_ms']:.3f} ms | {g['p99_ms']:.3f} ms | "
                      f"{ratio:.2f} |")
     pp_cpu = pp.get("ping_cpu_ms", float("nan")) + pp.get("pong_cpu_ms", float("nan"))
@@ -385,16 +397,17 @@ def write_results(results: dict[str, Any], out: Path) -> None:
                      f"pong {ppl.get('pong_cpu_ms', float('nan')):.3f}, listener "
                      f"{ppl.get('listen_cpu_ms', float('nan')):.3f} | {tot:.3f} | "
                      f"{tot / pp_cpu:.2f} |")
-    if ppw:
+    for ppw in works:
         tot = ppw.get("ping_cpu_ms", float("nan")) + ppw.get("pong_cpu_ms", float("nan"))
-        lines.append(f"| ping-pong + work | ping (+ env step) {ppw.get('ping_cpu_ms'):.3f}, "
-                     f"pong (+ inference) {ppw.get('pong_cpu_ms'):.3f} | {tot:.3f} | "
-                     f"{tot / pp_cpu:.2f} |")
+        lines.append(f"| ping-pong + work, {ppw['rollout_actor']} actor | ping (+ env step) "
+                     f"{ppw.get('ping_cpu_ms'):.3f}, pong (+ inference) "
+                     f"{ppw.get('pong_cpu_ms'):.3f} | {tot:.3f} | {tot / pp_cpu:.2f} |")
     for g in results["graphs"]:
         cpu = g.get("cpu_ms_per_step", {})
         per = ", ".join(f"{k} {v:.3f}" for k, v in cpu.items())
         tot = g.get("cpu_ms_per_step_total", float("nan"))
-        lines.append(f"| sim x{g['envs']}{' composed' if g.get('composed') else ''} | {per} | "
+        lines.append(f"| sim x{g['envs']}, {g['rollout_actor']} actor"
+                     f"{' composed' if g.get('composed') else ''} | {per} | "
                      f"{tot:.3f} | {tot / pp_cpu:.2f} |")
     lines += ["", "Goals: >= 1500 steps/s for one env, p99 <= 1 ms, cost per step <= 2x "
               "ping-pong. The round trip of the graph includes the policy's inference. "
@@ -403,7 +416,7 @@ def write_results(results: dict[str, Any], out: Path) -> None:
               "observation and action has two readers, the recorder being the second); the "
               "work row is the floor of the design: the sim's env step and the policy's "
               "inference on the two sides of the same ping-pong, nothing else."]
-    (out / "ros_lockstep.md").write_text("\n".join(lines) + "\n")
+    (out / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 
@@ -417,6 +430,14 @@ def main() -> int:
     parser.add_argument("--bag", action="store_true", help="the recorder also writes its bag")
     parser.add_argument("--composed", action="store_true",
                         help="also run each graph composed (chpo-launch --composed: one process)")
+    parser.add_argument("--rollout-actor", nargs="+", default=["torch", "numpy"],
+                        choices=("torch", "numpy"),
+                        help="the policy's inference (TrainConfig.rollout_actor); one set of "
+                        "work and graph rows per value")
+    parser.add_argument("--cpu-latency-us", type=int, metavar="US",
+                        help="hold this CPU wake-up latency request for the whole run, every "
+                        "row included (chpo-launch --cpu-latency-us; needs root); writes "
+                        "ros_lockstep_latencyUS.{json,md}")
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     parser.add_argument("--role", choices=("ping", "pong", "listen"), help=argparse.SUPPRESS)
     opts = parser.parse_args()
@@ -424,22 +445,35 @@ def main() -> int:
         return _pingpong_node(opts.role, opts.executor, opts.window)
     env = ros_env()
     os.environ.update(env)
+    with contextlib.ExitStack() as stack:
+        if opts.cpu_latency_us is not None:
+            from chpo_ros.cpu_latency import CpuLatencyRequest
+
+            stack.enter_context(CpuLatencyRequest(opts.cpu_latency_us))
+        results = run_all(opts, env)
+    name = "ros_lockstep" if opts.cpu_latency_us is None else (
+        f"ros_lockstep_latency{opts.cpu_latency_us}")
+    write_results(results, Path(opts.out), name)
+    return 0
+
+
+def run_all(opts: argparse.Namespace, env: dict[str, str]) -> dict[str, Any]:
     results: dict[str, Any] = {
         "date": time.strftime("%Y-%m-%d %H:%M"), "executor": opts.executor,
-        "window_s": opts.window, "bag": opts.bag,
+        "window_s": opts.window, "bag": opts.bag, "cpu_latency_us": opts.cpu_latency_us,
         "load_average": [round(x, 2) for x in os.getloadavg()],
         "ping_pong": ping_pong(opts.executor, opts.window, env),
         "ping_pong_listener": ping_pong(opts.executor, opts.window, env, listener=True),
-        "ping_pong_work": ping_pong(opts.executor, opts.window, env, work=True),
-        "graphs": [graph_run_retried(n, opts.window, opts.executor, opts.bag, env)
-                   for n in opts.envs],
+        "ping_pong_work": [ping_pong(opts.executor, opts.window, env, work=True,
+                                     rollout_actor=actor) for actor in opts.rollout_actor],
+        "graphs": [],
     }
-    if opts.composed:
-        results["graphs"] += [graph_run_retried(n, opts.window, opts.executor, opts.bag, env,
-                                                composed=True) for n in opts.envs]
+    for actor in opts.rollout_actor:
+        for composed in [False, True] if opts.composed else [False]:
+            results["graphs"] += [graph_run_retried(n, opts.window, opts.executor, opts.bag, env,
+                                                    composed, actor) for n in opts.envs]
     results["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
-    write_results(results, Path(opts.out))
-    return 0
+    return results
 
 
 if __name__ == "__main__":
