@@ -38,6 +38,7 @@ import json
 import os
 import random
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -54,6 +55,13 @@ STATS_LINE = re.compile(
     r"\[INFO\] \[(?P<t>[\d.]+)\] \[(?P<node>[^\]]+)\]: steps=(?P<steps>\d+),.*"
     r"action latency p50=(?P<p50>[\d.]+) ms p99=(?P<p99>[\d.]+) ms max=(?P<max>[\d.]+) ms"
     r" \(n=(?P<n>\d+)\)")
+GOALS_NOTE = (
+    "Goals: >= 1500 steps/s for one env, p99 <= 1 ms, cost per step <= 2x ping-pong. The "
+    "round trip of the graph includes the policy's inference. Cost per step = 1 / (steps/s of "
+    "one env) over the bare ping-pong's mean round trip; the listener row is the floor of the "
+    "graph's message pattern (every observation and action has two readers, the recorder "
+    "being the second); the work row is the floor of the design: the sim's env step and the "
+    "policy's inference on the two sides of the same ping-pong, nothing else.")
 STARTED_LINE = re.compile(r"chpo-launch: started (?P<label>\S+) \(pid (?P<pid>\d+)\)")
 
 
@@ -349,6 +357,65 @@ def graph_run_retried(num_envs: int, window: float, executor: str, bag: bool,
     raise AssertionError("unreachable")
 
 
+def table_rows(results: dict[str, Any]) -> list[tuple[str, float, float, float, float]]:
+    """``(label, steps or round trips per s, p50 ms, p99 ms, cost per step / ping-pong)`` of
+    every row of one run."""
+    pp = results["ping_pong"]
+    rows = [("bare ping-pong", pp["per_s"], pp["p50_ms"], pp["p99_ms"], 1.0)]
+    ppl = results.get("ping_pong_listener")
+    if ppl:
+        rows.append(("ping-pong + a listener on both topics", ppl["per_s"], ppl["p50_ms"],
+                     ppl["p99_ms"], ppl["mean_ms"] / pp["mean_ms"]))
+    for ppw in results.get("ping_pong_work", []):
+        rows.append((f"ping-pong + the env step and the inference (the floor), "
+                     f"{ppw['rollout_actor']} actor", ppw["per_s"], ppw["p50_ms"],
+                     ppw["p99_ms"], ppw["mean_ms"] / pp["mean_ms"]))
+    for g in results["graphs"]:
+        rows.append((f"sim x{g['envs']} + policy (+ recorder, learner), {g['rollout_actor']} "
+                     f"actor{', composed' if g.get('composed') else ''}", g["steps_per_s"],
+                     g["p50_ms"], g["p99_ms"],
+                     (1e3 / g["steps_per_s_per_env"]) / pp["mean_ms"]))
+    return rows
+
+
+def write_series(runs: list[dict[str, Any]], out: Path) -> None:
+    """Medians and ranges over repeated, interleaved runs (``--repeat``, several
+    ``--cpu-latency-us`` settings): each run's ratios are to its own ping-pong."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "ros_lockstep_series.json").write_text(json.dumps(runs, indent=2))
+    settings = list(dict.fromkeys(r["cpu_latency_us"] for r in runs))
+    first = runs[0]
+    lines = [
+        "# Lockstep through the ROS nodes vs a bare rclpy ping-pong: repeated runs",
+        "",
+        f"{len(runs)} runs from {first['date']} to {runs[-1]['date']}, interleaved: each "
+        f"repetition runs every row once per CPU wake-up latency setting "
+        f"({', '.join('none' if v is None else f'{v} us' for v in settings)}); "
+        f"{first['executor']} executor, {first['window_s']} s windows, bag "
+        f"{'on' if first['bag'] else 'off'}; load average {first['load_average']} at the "
+        f"start, {runs[-1].get('load_average_end')} at the end. Median over the repetitions "
+        f"[min - max]; each run's cost per step is against its own bare ping-pong.",
+        "",
+        "| CPU latency request | run | env steps/s | round trip p50 (ms) | p99 (ms) | "
+        "cost per step / ping-pong |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for setting in settings:
+        tables = [table_rows(r) for r in runs if r["cpu_latency_us"] == setting]
+        for i, (label, *_) in enumerate(tables[0]):
+            cols = list(zip(*[t[i][1:] for t in tables], strict=True))
+
+            def cell(values: tuple[float, ...], fmt: str) -> str:
+                return (f"{statistics.median(values):{fmt}} [{min(values):{fmt}} - "
+                        f"{max(values):{fmt}}]")
+            lines.append(f"| {'none' if setting is None else f'{setting} us'} | {label} | "
+                         f"{cell(cols[0], '.0f')} | {cell(cols[1], '.3f')} | "
+                         f"{cell(cols[2], '.3f')} | {cell(cols[3], '.2f')} |")
+    lines += ["", GOALS_NOTE]
+    (out / "ros_lockstep_series.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
 def write_results(results: dict[str, Any], out: Path, name: str = "ros_lockstep") -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{name}.json").write_text(json.dumps(results, indent=2))
@@ -365,26 +432,13 @@ def write_results(results: dict[str, Any], out: Path, name: str = "ros_lockstep"
         "",
         "| run | env steps/s | round trip p50 | p99 | cost per step / ping-pong |",
         "|---|---:|---:|---:|---:|",
-        f"| bare ping-pong | {pp['per_s']:.0f} round trips/s | {pp['p50_ms']:.3f} ms | "
-        f"{pp['p99_ms']:.3f} ms | 1.00 |",
     ]
-    ppl = results.get("ping_pong_listener")
-    if ppl:
-        lines.append(f"| ping-pong + a listener on both topics | {ppl['per_s']:.0f} round trips/s"
-                     f" | {ppl['p50_ms']:.3f} ms | {ppl['p99_ms']:.3f} ms | "
-                     f"{ppl['mean_ms'] / pp['mean_ms']:.2f} |")
-    works = results.get("ping_pong_work", [])
-    for ppw in works:
-        lines.append(f"| ping-pong + the env step and the inference (the floor), "
-                     f"{ppw['rollout_actor']} actor | "
-                     f"{ppw['per_s']:.0f} round trips/s | {ppw['p50_ms']:.3f} ms | "
-                     f"{ppw['p99_ms']:.3f} ms | {ppw['mean_ms'] / pp['mean_ms']:.2f} |")
-    for g in results["graphs"]:
-        ratio = (1e3 / g["steps_per_s_per_env"]) / pp["mean_ms"]
-        lines.append(f"| sim x{g['envs']} + policy (+ recorder, learner), "
-                     f"{g['rollout_actor']} actor{', composed' if g.get('composed') else ''} | "
-                     f"{g['steps_per_s']:.0f} | {g['p50_ms']:.3f} ms | {g['p99_ms']:.3f} ms | "
+    for label, rate, p50, p99, ratio in table_rows(results):
+        unit = " round trips/s" if label.startswith(("bare", "ping-pong")) else ""
+        lines.append(f"| {label} | {rate:.0f}{unit} | {p50:.3f} ms | {p99:.3f} ms | "
                      f"{ratio:.2f} |")
+    ppl = results.get("ping_pong_listener")
+    works = results.get("ping_pong_work", [])
     pp_cpu = pp.get("ping_cpu_ms", float("nan")) + pp.get("pong_cpu_ms", float("nan"))
     lines += ["", "CPU per env step (ms, user + system from /proc over the measured window; "
               "robust to the other load on the machine):", "",
@@ -409,13 +463,7 @@ def write_results(results: dict[str, Any], out: Path, name: str = "ros_lockstep"
         lines.append(f"| sim x{g['envs']}, {g['rollout_actor']} actor"
                      f"{' composed' if g.get('composed') else ''} | {per} | "
                      f"{tot:.3f} | {tot / pp_cpu:.2f} |")
-    lines += ["", "Goals: >= 1500 steps/s for one env, p99 <= 1 ms, cost per step <= 2x "
-              "ping-pong. The round trip of the graph includes the policy's inference. "
-              "Cost per step = 1 / (steps/s of one env) over the bare ping-pong's mean round "
-              "trip; the listener row is the floor of the graph's message pattern (every "
-              "observation and action has two readers, the recorder being the second); the "
-              "work row is the floor of the design: the sim's env step and the policy's "
-              "inference on the two sides of the same ping-pong, nothing else."]
+    lines += ["", GOALS_NOTE]
     (out / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
@@ -434,10 +482,15 @@ def main() -> int:
                         choices=("torch", "numpy"),
                         help="the policy's inference (TrainConfig.rollout_actor); one set of "
                         "work and graph rows per value")
-    parser.add_argument("--cpu-latency-us", type=int, metavar="US",
-                        help="hold this CPU wake-up latency request for the whole run, every "
-                        "row included (chpo-launch --cpu-latency-us; needs root); writes "
-                        "ros_lockstep_latencyUS.{json,md}")
+    parser.add_argument("--cpu-latency-us", nargs="+", default=["none"], metavar="US",
+                        help="CPU wake-up latency request held for a whole run, every row "
+                        "included (chpo-launch --cpu-latency-us; needs root), or none; with one "
+                        "value N writes ros_lockstep_latencyN.{json,md} (none: "
+                        "ros_lockstep.{json,md}); several values (e.g. none 0) or --repeat > 1 "
+                        "run the rows under each in turn and write ros_lockstep_series.{json,md}")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="repetitions of the whole set of rows (interleaved with the "
+                        "latency settings); medians and ranges go to ros_lockstep_series.md")
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     parser.add_argument("--role", choices=("ping", "pong", "listen"), help=argparse.SUPPRESS)
     opts = parser.parse_args()
@@ -445,22 +498,29 @@ def main() -> int:
         return _pingpong_node(opts.role, opts.executor, opts.window)
     env = ros_env()
     os.environ.update(env)
-    with contextlib.ExitStack() as stack:
-        if opts.cpu_latency_us is not None:
-            from chpo_ros.cpu_latency import CpuLatencyRequest
+    settings = [None if v == "none" else int(v) for v in opts.cpu_latency_us]
+    runs = []
+    for _ in range(opts.repeat):
+        for setting in settings:
+            with contextlib.ExitStack() as stack:
+                if setting is not None:
+                    from chpo_ros.cpu_latency import CpuLatencyRequest
 
-            stack.enter_context(CpuLatencyRequest(opts.cpu_latency_us))
-        results = run_all(opts, env)
-    name = "ros_lockstep" if opts.cpu_latency_us is None else (
-        f"ros_lockstep_latency{opts.cpu_latency_us}")
-    write_results(results, Path(opts.out), name)
+                    stack.enter_context(CpuLatencyRequest(setting))
+                runs.append(run_all(opts, env, setting))
+    if len(runs) > 1:
+        write_series(runs, Path(opts.out))
+    else:
+        name = "ros_lockstep" if settings[0] is None else f"ros_lockstep_latency{settings[0]}"
+        write_results(runs[0], Path(opts.out), name)
     return 0
 
 
-def run_all(opts: argparse.Namespace, env: dict[str, str]) -> dict[str, Any]:
+def run_all(opts: argparse.Namespace, env: dict[str, str], cpu_latency_us: int | None
+            ) -> dict[str, Any]:
     results: dict[str, Any] = {
         "date": time.strftime("%Y-%m-%d %H:%M"), "executor": opts.executor,
-        "window_s": opts.window, "bag": opts.bag, "cpu_latency_us": opts.cpu_latency_us,
+        "window_s": opts.window, "bag": opts.bag, "cpu_latency_us": cpu_latency_us,
         "load_average": [round(x, 2) for x in os.getloadavg()],
         "ping_pong": ping_pong(opts.executor, opts.window, env),
         "ping_pong_listener": ping_pong(opts.executor, opts.window, env, listener=True),
