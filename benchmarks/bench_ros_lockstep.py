@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import json
 import os
 import random
@@ -297,12 +298,15 @@ def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[
     # statistics lines in the run are enough (under heavy load an EventsExecutor timer of a
     # sim was seen to stop firing after a double firing, so a sim may miss its second line).
     def window_of(lines: list[dict[str, float]]) -> list[dict[str, float]]:
-        """The last full line and the last one at least half a window before it (a line
-        with under a quarter of the most latency samples is the short one a sim logs when
-        it stops, not a window)."""
-        most = max(line["n"] for line in lines)
-        lines = [line for line in lines if line["n"] >= 0.25 * most]
-        b = lines[-1]
+        """``[a, b]``: ``b`` the last line that closes at least half a window of its own
+        (the short line a sim logs as it stops, or a timer's double firing, does not), ``a``
+        the last line at least half a window before it. The rate is taken over ``[a, b]``,
+        the latency percentiles from ``b``'s own window. (A timer of the EventsExecutor was
+        seen to fire twice and then skip a period, so two lines may be two periods apart.)"""
+        ends = [b for prev, b in itertools.pairwise(lines) if b["t"] - prev["t"] >= 0.5 * window]
+        if not ends:
+            return []
+        b = ends[-1]
         earlier = [a for a in lines if a["t"] <= b["t"] - 0.5 * window and a["steps"] < b["steps"]]
         return [earlier[-1], b] if earlier else []
 

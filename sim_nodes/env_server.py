@@ -101,6 +101,14 @@ class ServerConfig:
         return self.mode == "lockstep"
 
 
+def deadline_check_period(action_timeout: float) -> float:
+    """How often a lockstep sim checks the pending step's deadline: a tenth of the timeout,
+    within [1 ms, 50 ms]. So the fallback comes at most that late. (A timer of the timeout's
+    own length, reset at every step, costs a timer reset per step, and resetting the
+    EventsExecutor's timers at every step was seen to disturb its other timers.)"""
+    return min(max(action_timeout / 10.0, 1e-3), 0.05)
+
+
 class EnvServerNode(ChpoNode):
     """Serves one env backend on the chpo_msgs loop contract (module docstring)."""
 
@@ -168,14 +176,16 @@ class EnvServerNode(ChpoNode):
         return msg
 
     def _make_step_timer(self) -> None:
-        """Lockstep: a timer at action_timeout, reset at each publication; real time: the
-        step timer at rate_hz."""
+        """Lockstep: a periodic check of the pending step's deadline (the core's, set at
+        each publication), every :func:`deadline_check_period`; real time: the step timer at
+        rate_hz."""
         if self._step_timer is not None:
             self.destroy_timer(self._step_timer)
             self._step_timer = None
         if self.cfg.lockstep:
             if self.cfg.effective_timeout > 0:
-                self._step_timer = self.create_timer(self.cfg.effective_timeout, self._on_timeout)
+                self._step_timer = self.create_timer(
+                    deadline_check_period(self.cfg.effective_timeout), self._on_timeout)
         else:
             self._step_timer = self.create_timer(1.0 / self.cfg.rate_hz, self._on_tick)
 
@@ -209,8 +219,6 @@ class EnvServerNode(ChpoNode):
             out = self.core.on_action(action, now)  # type: ignore[union-attr]
             if out:
                 self._publish(out)
-                if self._step_timer is not None:
-                    self._step_timer.reset()
         else:
             self.core.on_action(action, now)
 
@@ -239,8 +247,6 @@ class EnvServerNode(ChpoNode):
                 first = self._start(seed)
             else:
                 first = self.core.reset(seed, time.monotonic())
-                if self._step_timer is not None and self.cfg.lockstep:
-                    self._step_timer.reset()
         except (ValueError, RuntimeError) as err:
             response.accepted = False
             response.reason = f"reset failed: {err}"
