@@ -174,6 +174,12 @@ class PolicyNode(ChpoNode):
             "true in eval mode, false in train mode).", type=ParameterType.PARAMETER_BOOL,
             read_only=True)
         deterministic = self.declare_parameter("deterministic", not train, desc).value
+        desc = ParameterDescriptor(
+            description="Log a line for every finished episode (default: true in eval mode; "
+            "false in train mode, where the learner logs each epoch's episodes and a log line "
+            "at every episode end added ~0.4 ms to the p99 of the step round trip, docs/ros.md).",
+            type=ParameterType.PARAMETER_BOOL, read_only=True)
+        self.log_episodes = bool(self.declare_parameter("log_episodes", not train, desc).value)
         self.train_cfg: TrainConfig | None = None
         if cfg.config_json or not cfg.checkpoint or train:
             self.train_cfg = train_config(params, len(namespaces), cfg.config_json)
@@ -296,9 +302,10 @@ class PolicyNode(ChpoNode):
         if ended is not None:
             env.episodes.append(ended)
             env.episode_ids.append(int(obs.episode_id))
-            self.get_logger().info(
-                f"[{env.name}] episode {obs.episode_id}: return {ended[0]:.3f}, cost "
-                f"{np.round(ended[1], 3).tolist()}, length {ended[2]}, success {ended[3]}")
+            if self.log_episodes:
+                self.get_logger().info(
+                    f"[{env.name}] episode {obs.episode_id}: return {ended[0]:.3f}, cost "
+                    f"{np.round(ended[1], 3).tolist()}, length {ended[2]}, success {ended[3]}")
         answers = self.core.observe(env.index, obs, time.monotonic())
         if not self.core.active and not self._told_waiting:
             self._told_waiting = True
@@ -395,6 +402,8 @@ def main(args: list[str] | None = None) -> int:
     return main_for(PolicyNode, args, help_text=(
         f"{__doc__}\nParameters:\n{describe(PolicyConfig)}\n  deterministic (bool, default "
         f"true in eval mode, false in train mode, read-only): answer with the mode\n"
+        f"  log_episodes (bool, default true in eval mode, false in train mode, read-only): "
+        f"log a line per finished episode\n"
         f"Training parameters (TrainConfig):\n{describe(FixedTrainParams)}"))
 
 

@@ -167,6 +167,7 @@ def test_training_graph_through_chpo_launch_equals_headless(tmp_path, ros_env,
     assert proc.returncode == 0, out
     assert "chpo-launch: ready" in out and "SIGKILL" not in out
     assert composed or "learner finished; stopping" in out
+    assert "[policy]: [env_0] episode " not in out  # train mode: no line per episode
     algo, rows = headless(train, 1)
     assert_same_weights(load_checkpoint(run / "checkpoint.pt")["model"], algo.model.state_dict())
     assert_same_rows(run / "progress.csv", rows)
@@ -182,6 +183,7 @@ def test_evaluation_graph_runs_a_checkpoint_deterministically(tmp_path, ros_env)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out
     assert "eval mode, deterministic" in out and "2 episode(s): mean return" in out
+    assert out.count("[policy]: [env_0] episode ") == 2  # eval mode: a line per episode
 
 
 @pytest.mark.parametrize("exit_on_stall", [False, True], ids=["waits", "exits"])
