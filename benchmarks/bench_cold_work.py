@@ -16,7 +16,6 @@ wait of the same length. ``--cpu-latency-us 0`` holds a CPU wake-up latency requ
 from __future__ import annotations
 
 import argparse
-import contextlib
 import sys
 import time
 from collections.abc import Callable
@@ -30,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from chpo_core.config import TrainConfig  # noqa: E402
 from chpo_core.numpy_actor import NumpyActor, sample_rng  # noqa: E402
-from chpo_ros.cpu_latency import CpuLatencyRequest  # noqa: E402
+from chpo_ros.cpu_latency import hold_cpu_latency  # noqa: E402
 from chpo_ros.policy_core import LeanActor  # noqa: E402
 from chpo_ros.policy_node import fresh_model  # noqa: E402
 from sim_nodes.backends import TaskBackend  # noqa: E402
@@ -67,9 +66,7 @@ def main() -> int:
     parser.add_argument("--cpu-latency-us", type=int, metavar="US",
                         help="hold this CPU wake-up latency request (needs root)")
     opts = parser.parse_args()
-    with contextlib.ExitStack() as stack:
-        if opts.cpu_latency_us is not None:
-            stack.enter_context(CpuLatencyRequest(opts.cpu_latency_us))
+    with hold_cpu_latency(opts.cpu_latency_us):
         measure(opts.calls, opts.cpu_latency_us)
     return 0
 

@@ -33,7 +33,6 @@ ROS_LOG_DIR for everything it starts (unless already set). Writes ``ros_lockstep
 from __future__ import annotations
 
 import argparse
-import contextlib
 import itertools
 import json
 import os
@@ -506,11 +505,9 @@ def main() -> int:
     runs = []
     for _ in range(opts.repeat):
         for setting in settings:
-            with contextlib.ExitStack() as stack:
-                if setting is not None:
-                    from chpo_ros.cpu_latency import CpuLatencyRequest
+            from chpo_ros.cpu_latency import hold_cpu_latency
 
-                    stack.enter_context(CpuLatencyRequest(setting))
+            with hold_cpu_latency(setting):
                 runs.append(run_all(opts, env, setting))
     if len(runs) > 1:
         write_series(runs, Path(opts.out))

@@ -24,9 +24,6 @@ ALGOS = ("chpo", "hpo", "hppo-lag", "paddpg-lag", "pdqn-rco")
 LAGRANGIAN_ALGOS = ("hppo-lag", "paddpg-lag", "pdqn-rco")
 """Algorithms with a Lagrange multiplier (:mod:`chpo_core.lagrange`)."""
 
-OFFPOLICY_ALGOS = ("paddpg-lag", "pdqn-rco")
-"""Algorithms that learn from a replay buffer (:mod:`chpo_core.offpolicy`)."""
-
 ROLLOUT_ACTORS = ("torch", "numpy")
 """Choices of ``TrainConfig.rollout_actor``."""
 
@@ -353,7 +350,7 @@ class TrainConfig:
         if self.rollout_actor not in ROLLOUT_ACTORS:
             raise ValueError(f"rollout_actor must be one of {ROLLOUT_ACTORS}, got "
                              f"{self.rollout_actor!r}")
-        if self.rollout_actor != "torch" and self.algo in OFFPOLICY_ALGOS:
+        if self.rollout_actor != "torch" and self.algo in OFFPOLICY_DEFAULTS:  # off-policy
             raise ValueError(f"rollout_actor {self.rollout_actor!r} is for the on-policy "
                              f"algorithms; {self.algo} acts with its own networks")
         if self.lagrange_method not in ("adam", "pid"):

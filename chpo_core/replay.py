@@ -191,9 +191,10 @@ class ReplayBuffer:
                              f"{self.capacity} configured")
         size = int(state["size"])
         for name, a in self._stored().items():
-            blank = np.nan if name.startswith("mc_") else 0
+            monte_carlo = name.startswith("mc_")
+            blank = np.nan if monte_carlo else 0
             if name not in state:  # a checkpoint from before the Monte-Carlo returns
-                a[:] = blank if name.startswith("mc_") else self.terminated.astype(bool)
+                a[:] = blank if monte_carlo else self.terminated.astype(bool)
                 continue
             a[:size] = state[name].numpy()
             a[size:] = blank

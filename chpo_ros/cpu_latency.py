@@ -16,8 +16,10 @@ Writing needs root (or write access to the device); :class:`CpuLatencyRequest` r
 
 from __future__ import annotations
 
+import contextlib
 import os
 import struct
+from contextlib import AbstractContextManager
 from types import TracebackType
 
 DEVICE = "/dev/cpu_dma_latency"
@@ -58,3 +60,10 @@ class CpuLatencyRequest:
         if self._fd is not None:
             os.close(self._fd)  # the kernel drops the request with the last open file
             self._fd = None
+
+
+def hold_cpu_latency(max_latency_us: int | None) -> AbstractContextManager[object]:
+    """A :class:`CpuLatencyRequest` for ``max_latency_us``, or nothing for ``None``."""
+    if max_latency_us is None:
+        return contextlib.nullcontext()
+    return CpuLatencyRequest(max_latency_us)

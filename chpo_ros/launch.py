@@ -42,7 +42,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from chpo_ros.cpu_latency import DEVICE, CpuLatencyRequest
+from chpo_ros.cpu_latency import DEVICE, hold_cpu_latency
 from chpo_ros.graph import NODE_KINDS, GraphSpec, Instance, load_graph
 
 PREFIX = "chpo-launch:"
@@ -528,7 +528,7 @@ def main(args: list[str] | None = None) -> int:
     with contextlib.ExitStack() as stack:
         if opts.cpu_latency_us is not None:
             try:
-                stack.enter_context(CpuLatencyRequest(opts.cpu_latency_us))
+                stack.enter_context(hold_cpu_latency(opts.cpu_latency_us))
             except (ValueError, OSError) as err:
                 say(f"error: --cpu-latency-us {opts.cpu_latency_us}: {err}")
                 return 1

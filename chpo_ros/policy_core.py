@@ -239,6 +239,9 @@ class PolicyCore:
         self.generator = torch.Generator().manual_seed(int(seed))
         self.rng = sample_rng(int(seed))
         """The numpy actor's draws (headless ``CHPO.numpy_sample_rng``)."""
+        self._draws: Any = self.rng if isinstance(self.actor, NumpyActor) else self.generator
+        """What the actor samples from (its ``act``'s third argument: the generator of its
+        kind, torch or numpy)."""
         self.deterministic = bool(deterministic)
         self.rollout_steps = int(rollout_steps)
         self.batch_envs = bool(batch_envs)
@@ -367,10 +370,7 @@ class PolicyCore:
         rows = [self._pending[i] for i in envs]
         assert all(r is not None for r in rows)
         obs = np.stack([r.obs for r in rows])  # type: ignore[union-attr]
-        if isinstance(self.actor, NumpyActor):
-            out: ActBatch | ActorSample = self.actor.act(obs, self.deterministic, self.rng)
-        else:
-            out = self.actor.act(obs, self.deterministic, self.generator)
+        out: ActBatch | ActorSample = self.actor.act(obs, self.deterministic, self._draws)
         self.stats.act_calls += 1
         answers = []
         for j, (i, row) in enumerate(zip(envs, rows, strict=True)):

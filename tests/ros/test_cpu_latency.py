@@ -34,7 +34,7 @@ def test_bad_values_and_devices_are_named(tmp_path) -> None:
 
 def test_launch_refuses_to_run_without_the_request(tmp_path, monkeypatch, capsys) -> None:
     missing = tmp_path / "no_such_device"
-    monkeypatch.setattr(launch, "CpuLatencyRequest",
+    monkeypatch.setattr(launch, "hold_cpu_latency",
                         functools.partial(CpuLatencyRequest, device=str(missing)))
     assert launch.main(["--sim", "moving", "--cpu-latency-us", "0"]) == 1
     out = capsys.readouterr().out
