@@ -192,7 +192,9 @@ class RecorderNode(ChpoNode):
     def on_stop(self, spin: Callable[[float], None]) -> None:
         """Record what is still arriving, then close the bag cleanly (summary + metadata)."""
         start = time.monotonic()
-        while (time.monotonic() - self.last_activity < DRAIN_QUIET_S
+        # quiet counts from the stop at the earliest: a recorder that was idle when the stop
+        # came still spins DRAIN_QUIET_S for what is queued but not yet delivered to it
+        while (time.monotonic() - max(self.last_activity, start) < DRAIN_QUIET_S
                and time.monotonic() - start < DRAIN_MAX_S):
             spin(0.05)
         for env in self.envs.values():

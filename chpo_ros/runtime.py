@@ -37,7 +37,11 @@ DEFAULT_EXECUTOR = "events"
 """Every node's default: rclpy's EventsExecutor (C++ dispatch; about 40 % less CPU per message
 than SingleThreadedExecutor, whose every spin_once rebuilds its wait set in Python)."""
 SPIN_STEP_S = 0.1
-FLUSH_TIMEOUT_S = 2.0
+FLUSH_TIMEOUT_S = 5.0
+"""How long a stopping node waits for its subscribers to acknowledge what it published.
+Longer than Fast DDS's default heartbeat period (3 s): a sample lost on the way (a full
+shared-memory queue under load) is only repaired after the next heartbeat, and a writer
+that exits before that loses it for good (seen once: a bag missing its last 9 steps)."""
 
 
 class ChpoNode(Node):
@@ -73,7 +77,11 @@ class ChpoNode(Node):
             if pub.topic_name == "/parameter_events":
                 continue
             left = max(deadline - time.monotonic(), 0.0)
-            ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
+            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                ok = False
+                self.get_logger().warning(
+                    f"{pub.topic_name}: not every subscriber acknowledged what this node "
+                    f"published within {timeout:g} s; exiting anyway")
         return ok
 
 

@@ -30,13 +30,12 @@ from chpo_ros.conversions import (
     build_task_spec,
 )
 from chpo_ros.params import declare_config, option, update_config
-from chpo_ros.runtime import ChpoNode
+from chpo_ros.runtime import FLUSH_TIMEOUT_S, ChpoNode
 from chpo_ros.wire import decode_action, encode_observation
 from sim_nodes.backends import EnvBackend
 from sim_nodes.core import LockstepCore, RealtimeCore
 
 GATE_PERIOD_S = 0.02
-FINISH_ACK_TIMEOUT_S = 2.0
 MAX_SEED = 2**31 - 1
 
 
@@ -303,7 +302,7 @@ class EnvServerNode(ChpoNode):
     def _check_finished(self) -> None:
         """Exit once every subscriber acknowledged the last observation (bounded wait)."""
         acked = self.obs_pub.wait_for_all_acked(Duration(nanoseconds=1_000_000))
-        if acked or time.monotonic() - self._finish_started > FINISH_ACK_TIMEOUT_S:
+        if acked or time.monotonic() - self._finish_started > FLUSH_TIMEOUT_S:
             self.finished = True
 
     def destroy_node(self) -> None:

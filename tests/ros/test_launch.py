@@ -117,7 +117,10 @@ def test_full_lockstep_episode_through_chpo_launch(tmp_path, ros_env) -> None:
     assert "SIGKILL" not in out  # everything stopped on SIGTERM
     expected = expected_transitions(_responder(), make_task("moving"), 9, FAULTS, 60)
     assert bagmod.is_complete(tmp_path / "bag")  # the recorder closed it on SIGTERM
-    check_transitions(bagmod.read_messages(tmp_path / "bag", Transition), expected)
+    try:
+        check_transitions(bagmod.read_messages(tmp_path / "bag", Transition), expected)
+    except AssertionError as err:  # the nodes' logs say which messages were missing
+        raise AssertionError(f"{err}\n--- chpo-launch output ---\n{out}") from None
     assert time.monotonic() - start < 30
 
 
