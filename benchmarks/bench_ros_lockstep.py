@@ -16,10 +16,13 @@ rclpy ping-pong of the same messages measured in the same run (issue 5, "Must sh
   ``training_mode``), ``chpo-policy`` (train mode: batched over the envs, stochastic),
   ``chpo-recorder`` and ``chpo-learner`` listening (its rollout is longer than the run, so
   it never updates: the steady collection rate). Each sim logs its steps and the round trip
-  it sees (observation published -> its action received, policy inference included) every
-  ``window`` seconds; the last full window is reported: env steps/s (summed over the envs),
-  p50 / p99 of the round trip, and the loop's cost per step (1 / steps/s per env) over the
-  ping-pong's mean round trip.
+  it sees (observation published -> its action received, policy inference included; also
+  apart for step 0 of each episode) and its step period (one step to the next, its own env
+  step included) every ``window`` seconds; the last full window is reported: env steps/s
+  (summed over the envs), p50 / p99 of the round trip, the p99 of step 0's round trip and of
+  the step period, and the loop's cost per step (1 / steps/s per env) over the ping-pong's
+  mean round trip. (Before session 6 the sims measured the round trip from the arrival of
+  the previous action, so it held the sim's env step: that was the step period.)
 
 Goals (issue 5): >= 1500 steps/s for one env, p99 <= 1 ms, cost per step <= 2x ping-pong.
 
@@ -54,10 +57,15 @@ OBS_DIM, NUM_PARAMS, NUM_COSTS = 18, 2, 1  # Moving's message sizes
 STATS_LINE = re.compile(
     r"\[INFO\] \[(?P<t>[\d.]+)\] \[(?P<node>[^\]]+)\]: steps=(?P<steps>\d+),.*"
     r"action latency p50=(?P<p50>[\d.]+) ms p99=(?P<p99>[\d.]+) ms max=(?P<max>[\d.]+) ms"
-    r" \(n=(?P<n>\d+)\)")
+    r" \(n=(?P<n>\d+)\)(?P<rest>.*)")
+STATS_PART = re.compile(r"; (?P<label>step 0|step period) p50=(?P<p50>[\d.]+) ms "
+                        r"p99=(?P<p99>[\d.]+) ms")
 GOALS_NOTE = (
     "Goals: >= 1500 steps/s for one env, p99 <= 1 ms, cost per step <= 2x ping-pong. The "
-    "round trip of the graph includes the policy's inference. Cost per step = 1 / (steps/s of "
+    "round trip is an observation's publication to its action's arrival, as the ping-pong "
+    "measures it; the graph's includes the policy's inference. The step period (one step to "
+    "the next) also holds the sim's own env step; in the ping-pong rows, one send to the "
+    "next. Cost per step = 1 / (steps/s of "
     "one env) over the bare ping-pong's mean round trip; the listener row is the floor of the "
     "graph's message pattern (every observation and action has two readers, the recorder "
     "being the second); the work row is the floor of the design: the sim's env step and the "
@@ -132,6 +140,7 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
         while time.monotonic() < settle:
             executor.spin_once(timeout_sec=0.05)
         rtts: list[float] = []
+        sends: list[float] = []
         k = 0
         backend = _moving_backend() if work else None
         if backend is not None:
@@ -141,6 +150,7 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
         start = time.perf_counter()
         while time.perf_counter() - start < duration:
             sent = time.perf_counter()
+            sends.append(sent)
             pub.publish(cv.build_observation(cv.ObservationData(
                 0, k, obs, 0.5, np.zeros(NUM_COSTS)), obs_dim=OBS_DIM))
             limit = sent + 1.0
@@ -154,10 +164,12 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
         wall = time.perf_counter() - start
         cpu = time.process_time() - cpu0
         warm = np.asarray(rtts[len(rtts) // 10:])  # drop the first 10 %
+        periods = np.diff(np.asarray(sends[len(sends) // 10:]))
         print(json.dumps({"round_trips": len(rtts), "per_s": len(rtts) / wall,
                           "mean_ms": 1e3 * float(warm.mean()),
                           "p50_ms": 1e3 * float(np.percentile(warm, 50)),
                           "p99_ms": 1e3 * float(np.percentile(warm, 99)),
+                          "period_p99_ms": 1e3 * float(np.percentile(periods, 99)),
                           "ping_cpu_ms": 1e3 * cpu / len(rtts)}), flush=True)
         return 0
     finally:
@@ -291,8 +303,11 @@ def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[
     out = "".join(lines_out)
     per_env: dict[str, list[dict[str, float]]] = {}
     for m in STATS_LINE.finditer(out):
-        per_env.setdefault(m["node"], []).append(
-            {k: float(m[k]) for k in ("t", "steps", "p50", "p99", "max", "n")})
+        line = {k: float(m[k]) for k in ("t", "steps", "p50", "p99", "max", "n")}
+        for part in STATS_PART.finditer(m["rest"]):
+            key = "first" if part["label"] == "step 0" else "period"
+            line[f"{key}_p50"], line[f"{key}_p99"] = float(part["p50"]), float(part["p99"])
+        per_env.setdefault(m["node"], []).append(line)
     # Every env steps at the same rate (lockstep, one batch per step), so the envs with two
     # statistics lines in the run are enough (under heavy load an EventsExecutor timer of a
     # sim was seen to stop firing after a double firing, so a sim may miss its second line).
@@ -315,12 +330,14 @@ def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[
         log.write_text(out)
         raise RuntimeError(f"too few statistics lines (exit {proc.returncode}; whole output in "
                            f"{log}):\n{out[-4000:]}")
-    rates, p50, p99 = [], [], []
+    rates, p50, p99, first_p99, period_p99 = [], [], [], [], []
     for lines in full.values():
         a, b = lines[-2], lines[-1]
         rates.append((b["steps"] - a["steps"]) / (b["t"] - a["t"]))
         p50.append(b["p50"])
         p99.append(b["p99"])
+        first_p99.append(b.get("first_p99", float("nan")))
+        period_p99.append(b.get("period_p99", float("nan")))
     # CPU per env step of each process over the measured window (the samples nearest to the
     # window's two statistics lines; /proc times are robust to other load on the machine)
     first = next(iter(full.values()))
@@ -336,7 +353,8 @@ def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[
     return {"envs": num_envs, "envs_measured": len(full),
             "steps_per_s": sum(rates) / len(rates) * num_envs,
             "steps_per_s_per_env": min(rates),
-            "p50_ms": max(p50), "p99_ms": max(p99), "bag": bag, "executor": executor,
+            "p50_ms": max(p50), "p99_ms": max(p99), "first_step_p99_ms": max(first_p99),
+            "period_p99_ms": max(period_p99), "bag": bag, "executor": executor,
             "window_s": window, "composed": composed, "rollout_actor": rollout_actor,
             "cpu_ms_per_step": cpu_ms,
             "cpu_ms_per_step_total": round(sum(cpu_ms.values()), 4)}
@@ -360,23 +378,32 @@ def graph_run_retried(num_envs: int, window: float, executor: str, bag: bool,
     raise AssertionError("unreachable")
 
 
-def table_rows(results: dict[str, Any]) -> list[tuple[str, float, float, float, float]]:
-    """``(label, steps or round trips per s, p50 ms, p99 ms, cost per step / ping-pong)`` of
-    every row of one run."""
+NAN = float("nan")
+Row = tuple[str, float, float, float, float, float, float]
+
+
+def table_rows(results: dict[str, Any]) -> list[Row]:
+    """``(label, steps or round trips per s, round trip p50 ms, p99 ms, step 0's round trip
+    p99 ms, step period p99 ms, cost per step / ping-pong)`` of every row of one run (nan:
+    not measured; a ping-pong has no episodes, and runs before session 6 no periods)."""
     pp = results["ping_pong"]
-    rows = [("bare ping-pong", pp["per_s"], pp["p50_ms"], pp["p99_ms"], 1.0)]
+    rows: list[Row] = [("bare ping-pong", pp["per_s"], pp["p50_ms"], pp["p99_ms"], NAN,
+                        pp.get("period_p99_ms", NAN), 1.0)]
     ppl = results.get("ping_pong_listener")
     if ppl:
         rows.append(("ping-pong + a listener on both topics", ppl["per_s"], ppl["p50_ms"],
-                     ppl["p99_ms"], ppl["mean_ms"] / pp["mean_ms"]))
+                     ppl["p99_ms"], NAN, ppl.get("period_p99_ms", NAN),
+                     ppl["mean_ms"] / pp["mean_ms"]))
     for ppw in results.get("ping_pong_work", []):
         rows.append((f"ping-pong + the env step and the inference (the floor), "
                      f"{ppw['rollout_actor']} actor", ppw["per_s"], ppw["p50_ms"],
-                     ppw["p99_ms"], ppw["mean_ms"] / pp["mean_ms"]))
+                     ppw["p99_ms"], NAN, ppw.get("period_p99_ms", NAN),
+                     ppw["mean_ms"] / pp["mean_ms"]))
     for g in results["graphs"]:
         rows.append((f"sim x{g['envs']} + policy (+ recorder, learner), {g['rollout_actor']} "
                      f"actor{', composed' if g.get('composed') else ''}", g["steps_per_s"],
-                     g["p50_ms"], g["p99_ms"],
+                     g["p50_ms"], g["p99_ms"], g.get("first_step_p99_ms", NAN),
+                     g.get("period_p99_ms", NAN),
                      (1e3 / g["steps_per_s_per_env"]) / pp["mean_ms"]))
     return rows
 
@@ -400,8 +427,8 @@ def write_series(runs: list[dict[str, Any]], out: Path) -> None:
         f"[min - max]; each run's cost per step is against its own bare ping-pong.",
         "",
         "| CPU latency request | run | env steps/s | round trip p50 (ms) | p99 (ms) | "
-        "cost per step / ping-pong |",
-        "|---|---|---:|---:|---:|---:|",
+        "step 0 p99 (ms) | step period p99 (ms) | cost per step / ping-pong |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for setting in settings:
         tables = [table_rows(r) for r in runs if r["cpu_latency_us"] == setting]
@@ -409,11 +436,15 @@ def write_series(runs: list[dict[str, Any]], out: Path) -> None:
             cols = list(zip(*[t[i][1:] for t in tables], strict=True))
 
             def cell(values: tuple[float, ...], fmt: str) -> str:
-                return (f"{statistics.median(values):{fmt}} [{min(values):{fmt}} - "
-                        f"{max(values):{fmt}}]")
+                known = [v for v in values if v == v]  # not nan
+                if not known:
+                    return "-"
+                return (f"{statistics.median(known):{fmt}} [{min(known):{fmt}} - "
+                        f"{max(known):{fmt}}]")
             lines.append(f"| {'none' if setting is None else f'{setting} us'} | {label} | "
                          f"{cell(cols[0], '.0f')} | {cell(cols[1], '.3f')} | "
-                         f"{cell(cols[2], '.3f')} | {cell(cols[3], '.2f')} |")
+                         f"{cell(cols[2], '.3f')} | {cell(cols[3], '.3f')} | "
+                         f"{cell(cols[4], '.3f')} | {cell(cols[5], '.2f')} |")
     lines += ["", GOALS_NOTE]
     (out / "ros_lockstep_series.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
@@ -433,13 +464,17 @@ def write_results(results: dict[str, Any], out: Path, name: str = "ros_lockstep"
         f"end, 2 cores shared with other work; CPU wake-up latency request: "
         f"{'none' if latency is None else f'{latency} us'}).",
         "",
-        "| run | env steps/s | round trip p50 | p99 | cost per step / ping-pong |",
-        "|---|---:|---:|---:|---:|",
+        "| run | env steps/s | round trip p50 | p99 | step 0 p99 | step period p99 | "
+        "cost per step / ping-pong |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
-    for label, rate, p50, p99, ratio in table_rows(results):
+
+    def ms(value: float) -> str:
+        return "-" if value != value else f"{value:.3f} ms"
+    for label, rate, p50, p99, first, period, ratio in table_rows(results):
         unit = " round trips/s" if label.startswith(("bare", "ping-pong")) else ""
-        lines.append(f"| {label} | {rate:.0f}{unit} | {p50:.3f} ms | {p99:.3f} ms | "
-                     f"{ratio:.2f} |")
+        lines.append(f"| {label} | {rate:.0f}{unit} | {ms(p50)} | {ms(p99)} | {ms(first)} | "
+                     f"{ms(period)} | {ratio:.2f} |")
     ppl = results.get("ping_pong_listener")
     works = results.get("ping_pong_work", [])
     pp_cpu = pp.get("ping_cpu_ms", float("nan")) + pp.get("pong_cpu_ms", float("nan"))

@@ -23,14 +23,20 @@ for the ``HybridAction`` with exactly ``(e, k)``.
 **Real time** (:class:`RealtimeCore`): ``on_tick`` steps at the node's rate with the latest
 valid action of the current episode (zero-order hold); an action received more than
 ``action_timeout`` ago, or none, gives the fallback (``fallback_applied``); a rejected action
-drops the hold (fallback at the next tick, ``action_rejected``). Latency = action receipt
-time minus the publication time of the observation it answers. A backend with a
+drops the hold (fallback at the next tick, ``action_rejected``). A backend with a
 ``command(k, p)`` method (a robot) gets every accepted action when it arrives and the
 fallback when the hold expires; its ``step`` then only measures (docs/robot_bridge.md).
 
 **Seeds**: an explicit ``reset(seed)`` seeds the env; later automatic resets continue its
 generator (as headless training does), or with ``seed_stride = S > 0`` re-seed episode ``j``
 with ``seed + j S`` (as headless evaluation does: each episode a fresh env seeded in turn).
+
+**Timing** (both cores): an action's *latency* is its arrival time minus the publication
+time of the observation it answers, which the node reports with :meth:`sent` just before it
+publishes (the core's own ``now`` is earlier: before the env step, the reset and the
+encoding). It is what a bare ping-pong measures. The lockstep deadline counts from the same
+moment. The *step period* is the time between consecutive steps (its mean is 1 / steps/s);
+it also holds the sim's own work, so it is the quantity to compare with a step budget.
 
 **Episodes**: step 0 of an episode has reward 0 and no flags. When a step ends the episode
 (``terminated``, or ``truncated`` by ``max_episode_steps``), the core returns the terminal
@@ -50,6 +56,14 @@ from chpo_ros.conversions import ActionData, ObservationData
 from sim_nodes.backends import EnvBackend
 
 _PUBLISH_TIMES_KEPT = 64
+
+
+def _percentiles(samples: collections.deque[float]) -> dict[str, Any]:
+    values = np.asarray(samples)
+    if values.size == 0:
+        return {"count": 0}
+    return {"count": int(values.size), "p50": float(np.percentile(values, 50)),
+            "p99": float(np.percentile(values, 99)), "max": float(values.max())}
 
 
 @dataclass
@@ -109,6 +123,12 @@ class _CoreBase:
                           np.asarray(self.spec.fallback_params, dtype=np.float64))
         self.latencies: collections.deque[float] = collections.deque(maxlen=100_000)
         """Seconds from an observation's publication to the arrival of its action."""
+        self.first_step_latencies: collections.deque[float] = collections.deque(maxlen=10_000)
+        """The same for step 0 of each episode (also in ``latencies``): in one process, the
+        answer to a first observation waits until the terminal one before it is handled."""
+        self.step_periods: collections.deque[float] = collections.deque(maxlen=100_000)
+        """Seconds between consecutive steps of an episode run (module docstring)."""
+        self._last_step_at: float | None = None
 
     @property
     def current(self) -> tuple[int, int]:
@@ -131,23 +151,37 @@ class _CoreBase:
         self.stats.resets += 1
         self.started = True
         self.finished = False
+        self._last_step_at = None  # an automatic reset sets it again (``_step``)
         data = ObservationData(self.episode_id, 0, obs, 0.0,
                                np.zeros(self.spec.num_costs))
         self._published(data, now)
         return data
 
     def _published(self, data: ObservationData, now: float) -> None:
-        """Hook: an observation the caller will publish now."""
+        """Hook: an observation the caller will publish (``now`` or, via ``sent``, later)."""
 
-    def latency_summary(self, clear: bool = True) -> dict[str, float]:
-        """``count``, ``p50``, ``p99``, ``max`` of the action latencies (seconds)."""
-        lat = np.asarray(self.latencies)
+    def sent(self, data: ObservationData, now: float) -> None:
+        """The caller publishes ``data`` (not terminal) at ``now``: its action's latency,
+        and in lockstep its deadline, count from here (module docstring, "Timing")."""
+        self._published(data, now)
+
+    def _record_latency(self, action: ActionData, seconds: float) -> None:
+        self.latencies.append(seconds)
+        if action.step_id == 0:
+            self.first_step_latencies.append(seconds)
+
+    def latency_summary(self, clear: bool = True) -> dict[str, Any]:
+        """``count``, ``p50``, ``p99``, ``max`` of the action latencies (seconds), and
+        ``first_step`` / ``step_period``: the same keys for the step-0 latencies and the
+        step periods (empty dicts without samples)."""
+        out = _percentiles(self.latencies)
+        out["first_step"] = _percentiles(self.first_step_latencies)
+        out["step_period"] = _percentiles(self.step_periods)
         if clear:
             self.latencies.clear()
-        if lat.size == 0:
-            return {"count": 0}
-        return {"count": int(lat.size), "p50": float(np.percentile(lat, 50)),
-                "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
+            self.first_step_latencies.clear()
+            self.step_periods.clear()
+        return out
 
     def _check(self, action: ActionData) -> tuple[int, np.ndarray] | str:
         try:
@@ -157,6 +191,8 @@ class _CoreBase:
 
     def _step(self, k: int, p: np.ndarray, now: float, *, fallback: bool, rejected: bool
               ) -> list[ObservationData]:
+        if self._last_step_at is not None:
+            self.step_periods.append(now - self._last_step_at)
         limit = self.max_episode_steps
         result = self.backend.step(k, p, truncate=bool(limit and self.step_id + 1 >= limit))
         self.step_id += 1
@@ -168,12 +204,15 @@ class _CoreBase:
                                result.success, fallback, rejected)
         if not data.done:
             self._published(data, now)
+            self._last_step_at = now
             return [data]
         self.stats.episodes += 1
         if self.max_episodes and self.stats.episodes >= self.max_episodes:
             self.finished = True
             return [data]
-        return [data, self.reset(None, now)]
+        first = self.reset(None, now)
+        self._last_step_at = now
+        return [data, first]
 
 
 class LockstepCore(_CoreBase):
@@ -215,7 +254,7 @@ class LockstepCore(_CoreBase):
             self.stats.last_rejection = f"action ids {key} cannot answer step {pending}"
             self._wrong_ids_seen = True
             return []
-        self.latencies.append(now - self._published_at)
+        self._record_latency(action, now - self._published_at)
         checked = self._check(action)
         if isinstance(checked, str):
             self.stats.actions_rejected += 1
@@ -264,7 +303,7 @@ class RealtimeCore(_CoreBase):
             return
         sent = self._published_times.get((action.episode_id, action.step_id))
         if sent is not None:
-            self.latencies.append(now - sent)
+            self._record_latency(action, now - sent)
         checked = self._check(action)
         if isinstance(checked, str):
             self.stats.actions_rejected += 1

@@ -162,7 +162,10 @@ class EnvServerNode(ChpoNode):
         stamp = self._now_ns()
         for data in items:
             data = data._replace(stamp_ns=stamp, frame_id=self.frame_id)
-            self.obs_pub.publish(encode_observation(data))
+            sample = encode_observation(data)
+            if not data.done:
+                self.core.sent(data, time.monotonic())
+            self.obs_pub.publish(sample)
             if as_message:
                 msg = build_observation(data)
             if data.action_rejected:
@@ -281,10 +284,12 @@ class EnvServerNode(ChpoNode):
         lat = self.core.latency_summary()
         text = ", ".join(f"{k}={v}" for k, v in stats.as_dict().items()
                          if k != "last_rejection")
-        if lat["count"]:
-            text += (f"; action latency p50={lat['p50'] * 1e3:.3f} ms "
-                     f"p99={lat['p99'] * 1e3:.3f} ms max={lat['max'] * 1e3:.3f} ms "
-                     f"(n={lat['count']})")
+        for label, part in (("action latency", lat), ("step 0", lat["first_step"]),
+                            ("step period", lat["step_period"])):
+            if part["count"]:
+                text += (f"; {label} p50={part['p50'] * 1e3:.3f} ms "
+                         f"p99={part['p99'] * 1e3:.3f} ms max={part['max'] * 1e3:.3f} ms "
+                         f"(n={part['count']})")
         self.get_logger().info(text)
 
     # -- finishing --------------------------------------------------------------------------

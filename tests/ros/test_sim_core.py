@@ -103,6 +103,28 @@ def test_timeout_applies_the_fallback_and_flags_it() -> None:
     assert core.deadline == 2.5
 
 
+def test_latency_counts_from_sent_and_step_periods_from_step_to_step() -> None:
+    """Latency: publication (``sent``) to action, not the core's earlier ``now``; step 0 of
+    each episode is also reported apart; periods run from one step to the next."""
+    core = lockstep(max_episode_steps=2, timeout=0.5)
+    core.sent(core.reset(3, now=0.0), now=0.001)  # reset, then published 1 ms later
+    assert core.deadline == pytest.approx(0.501)  # the deadline counts from there too
+    out = answer(core, now=0.004)  # step 0 answered 3 ms after its publication
+    core.sent(out[0], now=0.005)  # the env step and encoding took 1 ms
+    out = answer(core, now=0.010)  # step 1 answered 5 ms after it: truncated at 2 steps
+    assert [o.step_id for o in out] == [2, 0] and out[0].done
+    core.sent(out[1], now=0.012)
+    answer(core, now=0.020)  # step 0 of episode 1
+    assert list(core.latencies) == pytest.approx([0.003, 0.005, 0.008])
+    assert list(core.first_step_latencies) == pytest.approx([0.003, 0.008])
+    assert list(core.step_periods) == pytest.approx([0.006, 0.010])  # none before a start
+    summary = core.latency_summary()
+    assert summary["count"] == 3 and summary["p50"] == pytest.approx(0.005)
+    assert summary["first_step"]["count"] == 2 and summary["step_period"]["max"] == 0.010
+    again = core.latency_summary()
+    assert again["count"] == 0 and again["first_step"] == {"count": 0}
+
+
 def test_episode_end_auto_resets_with_the_next_episode_id() -> None:
     core = lockstep(task="hardmove")
     outs: list = []
