@@ -57,7 +57,7 @@ from chpo_ros.conversions import (
     parse_task_spec,
 )
 from chpo_ros.params import declare_config, describe, option
-from chpo_ros.policy_core import EpisodeMeter, NetworkShape, PolicyCore
+from chpo_ros.policy_core import EPISODES_KEPT, EpisodeLog, EpisodeMeter, NetworkShape, PolicyCore
 from chpo_ros.runtime import ChpoNode, main_for
 from chpo_ros.train_params import FixedTrainParams, train_config
 from chpo_ros.wire import decode_observation, encode_action
@@ -99,9 +99,10 @@ class PolicyConfig:
     exit_on_mismatch: bool = option(False, "Exit (code 1) when a TaskSpec does not match.")
     stats_period: float = option(10.0, "Seconds between statistics log lines (0: off).",
                                  low=0.0, high=1e6)
-    episodes_json: str = option("", "At shutdown, write every episode seen (env, episode id, "
-                                "return, costs, length, success) and their mean to this JSON "
-                                "file (empty: off).")
+    episodes_json: str = option("", "At shutdown, write the episodes seen (env, episode id, "
+                                "return, costs, length, success; the last "
+                                f"{EPISODES_KEPT:,}) and the means over all of them to this "
+                                "JSON file (empty: off).")
 
     def __post_init__(self) -> None:
         for ns in self.env_namespaces:
@@ -155,8 +156,6 @@ class _Env:
         """Serialised observations that arrived before the gate opened."""
         self.pub: Any = None
         self.meter: EpisodeMeter | None = None
-        self.episodes: list[tuple[float, np.ndarray, int, bool]] = []
-        self.episode_ids: list[int] = []
 
 
 class PolicyNode(ChpoNode):
@@ -209,6 +208,8 @@ class PolicyNode(ChpoNode):
             rollout_actor=(self.train_cfg or params).rollout_actor)
 
         self.envs: list[_Env] = []
+        self.episodes = EpisodeLog()
+        """Finished episodes of every env (bounded, ``EPISODES_KEPT``)."""
         for i, ns in enumerate(namespaces):
             name = ns.strip("/") or self.get_name()
             env = _Env(i, ns, name)
@@ -300,8 +301,7 @@ class PolicyNode(ChpoNode):
         assert env.meter is not None
         ended = env.meter.observe(obs)
         if ended is not None:
-            env.episodes.append(ended)
-            env.episode_ids.append(int(obs.episode_id))
+            self.episodes.add(env.name, obs.episode_id, ended)
             if self.log_episodes:
                 self.get_logger().info(
                     f"[{env.name}] episode {obs.episode_id}: return {ended[0]:.3f}, cost "
@@ -363,22 +363,12 @@ class PolicyNode(ChpoNode):
 
     def episode_summary(self) -> dict[str, Any]:
         """Mean return / cost / length / success over the episodes seen, all envs."""
-        eps = [e for env in self.envs for e in env.episodes]
-        if not eps:
-            return {"episodes": 0}
-        return {"episodes": len(eps), "return": float(np.mean([e[0] for e in eps])),
-                "cost": np.mean([e[1] for e in eps], axis=0).tolist(),
-                "length": float(np.mean([e[2] for e in eps])),
-                "success_rate": float(np.mean([e[3] for e in eps]))}
+        return self.episodes.summary()
 
     def episode_records(self) -> list[dict[str, Any]]:
-        """Every episode seen, env by env in order: what ``episodes_json`` holds."""
-        return [{"env": env.name, "episode_id": e_id, "return": float(ret),
-                 "cost": np.asarray(cost, dtype=float).tolist(), "length": int(length),
-                 "success": bool(success)}
-                for env in self.envs
-                for e_id, (ret, cost, length, success) in zip(env.episode_ids, env.episodes,
-                                                              strict=True)]
+        """The episodes seen (the last ``EPISODES_KEPT``), env by env in order: what
+        ``episodes_json`` holds."""
+        return self.episodes.by_env([env.name for env in self.envs])
 
     def on_stop(self, spin: Callable[[float], None]) -> None:
         self.log_stats()

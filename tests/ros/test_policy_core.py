@@ -11,7 +11,13 @@ pytest.importorskip("chpo_msgs.msg")
 from chpo_core.numpy_actor import NumpyActor, sample_rng
 from chpo_core.policy import HybridActorCritic
 from chpo_ros.conversions import SOURCE_POLICY, ObservationData
-from chpo_ros.policy_core import EpisodeMeter, LeanActor, NetworkShape, PolicyCore
+from chpo_ros.policy_core import (
+    EpisodeLog,
+    EpisodeMeter,
+    LeanActor,
+    NetworkShape,
+    PolicyCore,
+)
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 D, K, P = 6, 3, 2
@@ -236,3 +242,23 @@ def test_stall_timeout_zero_waits_forever_and_no_batching_never_stalls() -> None
     assert single.check_stall(1e9) == ([], [])
     with pytest.raises(ValueError, match="stall_timeout"):
         PolicyCore(model(), 2, stall_timeout=-1.0)
+
+
+def test_episode_log_keeps_exact_means_and_a_bounded_tail() -> None:
+    log = EpisodeLog(kept=3)
+    assert log.summary() == {"episodes": 0}
+    rng = np.random.default_rng(0)
+    eps = [(float(rng.normal()), rng.uniform(0, 2, 2), int(rng.integers(1, 50)),
+            bool(rng.integers(2))) for _ in range(7)]
+    for i, ended in enumerate(eps):
+        log.add(f"env_{i % 2}", 100 + i, ended)
+    summary = log.summary()
+    assert summary["episodes"] == 7  # every episode, not only the kept ones
+    assert summary["return"] == pytest.approx(np.mean([e[0] for e in eps]))
+    assert summary["cost"] == pytest.approx(np.mean([e[1] for e in eps], axis=0).tolist())
+    assert summary["length"] == pytest.approx(np.mean([e[2] for e in eps]))
+    assert summary["success_rate"] == pytest.approx(np.mean([e[3] for e in eps]))
+    records = log.by_env(["env_0", "env_1"])  # the last 3, env by env, each in order
+    assert [(r["env"], r["episode_id"]) for r in records] == [
+        ("env_0", 104), ("env_0", 106), ("env_1", 105)]
+    assert records[0]["cost"] == eps[4][1].tolist() and records[0]["length"] == eps[4][2]
