@@ -173,7 +173,7 @@ class _CoreBase:
     def latency_summary(self, clear: bool = True) -> dict[str, Any]:
         """``count``, ``p50``, ``p99``, ``max`` of the action latencies (seconds), and
         ``first_step`` / ``step_period``: the same keys for the step-0 latencies and the
-        step periods (empty dicts without samples)."""
+        step periods (``{"count": 0}`` without samples)."""
         out = _percentiles(self.latencies)
         out["first_step"] = _percentiles(self.first_step_latencies)
         out["step_period"] = _percentiles(self.step_periods)
