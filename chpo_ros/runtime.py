@@ -39,9 +39,10 @@ than SingleThreadedExecutor, whose every spin_once rebuilds its wait set in Pyth
 SPIN_STEP_S = 0.1
 FLUSH_TIMEOUT_S = 5.0
 """How long a stopping node waits for its subscribers to acknowledge what it published.
-Longer than Fast DDS's default heartbeat period (3 s): a sample lost on the way (a full
-shared-memory queue under load) is only repaired after the next heartbeat, and a writer
-that exits before that loses it for good (seen once: a bag missing its last 9 steps)."""
+Longer than Fast DDS's default heartbeat period (3 s; chpo-launch's profile makes it 0.1 s):
+a sample lost on the way (a full shared-memory queue under load) is only repaired after the
+next heartbeat, and a writer that exits before that loses it for good. (A bag once missed
+its last 9 steps; the cause was not found, this is one candidate.)"""
 
 
 class ChpoNode(Node):
