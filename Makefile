@@ -6,7 +6,7 @@
 #   make test       all tests not marked slow (ROS tests included, on a private domain)
 #   make test-slow  only the tests marked slow
 #   make bench      benchmark scripts
-#   make lint       ruff + mypy on chpo_core
+#   make lint       ruff + mypy on chpo_core, chpo_ros and sim_nodes
 #   make clean      build artifacts and caches (keeps .venv and runs/)
 #   make distclean  clean + remove .venv
 
@@ -99,7 +99,7 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(PY) -m ruff check .
-	$(PY) -m mypy chpo_core
+	$(PY) -m mypy
 
 fmt: $(STAMP)
 	$(PY) -m ruff format .

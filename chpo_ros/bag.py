@@ -23,10 +23,10 @@ import sys
 from collections.abc import Iterator
 from functools import cache
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, Final, NamedTuple
 
 MSG_PACKAGE = "chpo_msgs"
-ROSBAG2_VERSION = 8
+ROSBAG2_VERSION: Final = 8
 
 
 def _msg_dir() -> Path:
@@ -117,7 +117,8 @@ class BagWriter:
 
     def flush(self) -> None:
         """Close the pending chunk and hand it to the OS (and the disk, with ``fsync``)."""
-        storage = self._writer.storage
+        # rosbags' MCAP storage writer; chunk, close_chunk and bio are its internals
+        storage: Any = self._writer.storage
         if storage is None:
             return
         if storage.chunk.msgs:

@@ -21,7 +21,7 @@ import array
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -54,7 +54,7 @@ def ns_to_stamp(ns: int) -> Time:
 
 
 def _vector(value: Any, dtype: type, name: str, length: int | None) -> np.ndarray:
-    a = np.ascontiguousarray(value, dtype=dtype)
+    a: np.ndarray = np.ascontiguousarray(value, dtype=dtype)
     if a.ndim != 1:
         raise ValueError(f"{name} must be 1-D, got shape {a.shape}")
     if length is not None and a.shape[0] != length:
@@ -97,6 +97,22 @@ def _set_header(msg: Any, stamp_ns: int, frame_id: str) -> None:
 
 
 # ------------------------------------------------------------------------------- TaskSpec
+class NetworkShapeLike(Protocol):
+    """The shapes a network depends on: a :class:`SpecInfo`, a task's ``TaskSpec``, or the
+    policy's ``NetworkShape``."""
+
+    @property
+    def obs_dim(self) -> int: ...
+    @property
+    def num_discrete(self) -> int: ...
+    @property
+    def num_params(self) -> int: ...
+    @property
+    def num_costs(self) -> int: ...
+    @property
+    def param_mask(self) -> Any: ...
+
+
 @dataclass(frozen=True)
 class SpecInfo:
     """Everything a ``chpo_msgs/TaskSpec`` says, as numpy (K, P, C as in the .msg file)."""
@@ -194,7 +210,7 @@ class SpecInfo:
             cost_names=self.cost_names, step_period=self.step_period,
         )
 
-    def mismatches(self, other: SpecInfo | CoreTaskSpec) -> list[str]:
+    def mismatches(self, other: NetworkShapeLike) -> list[str]:
         """What differs from ``other`` in the shapes a network depends on (empty if none).
 
         Compared: obs_dim, num_discrete, num_params, param_mask, number of costs. A policy or

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import importlib
 import importlib.util
 import os
@@ -39,6 +40,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Set as AbstractSet
 from pathlib import Path
 from typing import Any
 
@@ -120,9 +122,9 @@ class Monitor:
         for ns in self.spec_envs:
             self.node.create_subscription(
                 TaskSpec, f"{ns}/{TASK_SPEC}",
-                lambda msg, ns=ns: self.specs.__setitem__(ns, msg), LATCHED)
+                functools.partial(self.specs.__setitem__, ns), LATCHED)
 
-    def missing(self, skip: set[str] = frozenset()) -> list[str]:
+    def missing(self, skip: AbstractSet[str] = frozenset()) -> list[str]:
         """What is not ready yet (empty list: ready); ``skip`` lists labels to ignore."""
         out = [f"TaskSpec of {ns}" for ns in self.spec_envs if ns not in self.specs]
         for inst in self.instances:

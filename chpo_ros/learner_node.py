@@ -29,6 +29,7 @@ before that, so no transition is produced that the learner could miss. After
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import sys
@@ -193,7 +194,7 @@ class LearnerNode(ChpoNode):
         self.log = ProgressLog(self.out, keep_epochs=self.algo.epoch,
                                tensorboard=cfg.tensorboard)
         tc = self.train_cfg
-        assert tc.total_steps is not None
+        assert tc.total_steps is not None and tc.rollout_steps is not None
         self.total_epochs = (cfg.max_epochs if cfg.max_epochs
                              else math.ceil(tc.total_steps / tc.steps_per_epoch))
         self.assembler = RolloutAssembler(len(namespaces), tc.rollout_steps, spec.num_costs,
@@ -204,7 +205,7 @@ class LearnerNode(ChpoNode):
             name = ns.strip("/")
             self.create_subscription(
                 TaskSpecMsg, f"{ns.rstrip('/')}/{itf.TASK_SPEC}",
-                lambda msg, name=name: self._on_spec(name, msg), itf.LATCHED)
+                functools.partial(self._on_spec, name), itf.LATCHED)
         # raw samples decoded by chpo_ros.wire (docs/ros.md, "Lockstep speed")
         self.transition_sub = self.create_subscription(
             Transition, cfg.transition_topic, self._on_transition, itf.TRANSITIONS,

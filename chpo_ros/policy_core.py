@@ -219,32 +219,35 @@ class EpisodeLog:
     """Finished episodes of all envs: exact means over every one, and the records of the
     last ``kept`` (a policy node on a robot may run for months: its memory stays bounded)."""
 
-    def __init__(self, num_costs: int = 0, kept: int = EPISODES_KEPT):
+    def __init__(self, kept: int = EPISODES_KEPT):
         self.count = 0
-        self._sums = [0.0, np.zeros(num_costs), 0.0, 0.0]
-        """Return, costs, length, successes summed over every episode."""
+        self._return_sum = 0.0
+        self._cost_sum: np.ndarray = np.zeros(0)
+        self._length_sum = 0
+        self._successes = 0
         self.records: collections.deque[dict[str, Any]] = collections.deque(maxlen=kept)
 
     def add(self, env: str, episode_id: int, ended: tuple[float, np.ndarray, int, bool]
             ) -> None:
         ret, costs, length, success = ended
         costs = np.asarray(costs, dtype=float)
-        if self.count == 0 and costs.shape != self._sums[1].shape:
-            self._sums[1] = np.zeros(costs.shape)
+        self._cost_sum = costs.copy() if self.count == 0 else self._cost_sum + costs
         self.count += 1
-        for i, value in enumerate((ret, costs, length, float(success))):
-            self._sums[i] = self._sums[i] + value
+        self._return_sum += float(ret)
+        self._length_sum += int(length)
+        self._successes += bool(success)
         self.records.append({"env": env, "episode_id": int(episode_id), "return": float(ret),
                              "cost": costs.tolist(), "length": int(length),
                              "success": bool(success)})
 
     def summary(self) -> dict[str, Any]:
         """Means over every episode added (``{"episodes": 0}`` before the first)."""
-        if not self.count:
+        n = self.count
+        if not n:
             return {"episodes": 0}
-        ret, costs, length, successes = (v / self.count for v in self._sums)
-        return {"episodes": self.count, "return": float(ret), "cost": costs.tolist(),
-                "length": float(length), "success_rate": float(successes)}
+        return {"episodes": n, "return": self._return_sum / n,
+                "cost": (self._cost_sum / n).tolist(), "length": self._length_sum / n,
+                "success_rate": self._successes / n}
 
     def by_env(self, envs: list[str]) -> list[dict[str, Any]]:
         """The kept records, env by env (in ``envs``' order), each env's in arrival order."""

@@ -30,6 +30,7 @@ with that setting use (``CHPO.numpy_sample_rng``).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import io
 import json
@@ -202,7 +203,7 @@ class PolicyNode(ChpoNode):
         self.architecture = model.architecture()
         self.core = PolicyCore(
             model, len(namespaces), version=version, seed=seed, deterministic=deterministic,
-            rollout_steps=self.train_cfg.rollout_steps if train and self.train_cfg else 0,
+            rollout_steps=(self.train_cfg.rollout_steps or 0) if train and self.train_cfg else 0,
             batch_envs=train and cfg.batch_envs, wait_for_update=train and cfg.wait_for_learner,
             stall_timeout=cfg.stall_timeout,
             rollout_actor=(self.train_cfg or params).rollout_actor)
@@ -217,10 +218,10 @@ class PolicyNode(ChpoNode):
             env.pub = self.create_publisher(HybridAction, prefix + itf.ACTION, itf.CONTROL,
                                             qos_overriding_options=itf.QOS_OVERRIDES)
             self.create_subscription(TaskSpecMsg, prefix + itf.TASK_SPEC,
-                                     lambda msg, env=env: self._on_spec(env, msg), itf.LATCHED)
+                                     functools.partial(self._on_spec, env), itf.LATCHED)
             # raw: serialised samples, decoded by chpo_ros.wire (docs/ros.md, "Lockstep speed")
             self.create_subscription(Observation, prefix + itf.OBSERVATION,
-                                     lambda msg, env=env: self._on_obs(env, msg), itf.CONTROL,
+                                     functools.partial(self._on_obs, env), itf.CONTROL,
                                      qos_overriding_options=itf.QOS_OVERRIDES, raw=True)
             self.envs.append(env)
         self._told_waiting = False

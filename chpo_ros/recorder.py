@@ -14,6 +14,7 @@ holds each env's ``task_spec``. Unpaired messages are counted and logged (``Join
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 import time
@@ -115,15 +116,16 @@ class RecorderNode(ChpoNode):
 
     def _add_env(self, ns: str) -> None:
         name = ns.strip("/") or self.get_namespace().strip("/") or "root"
-        joiner = TransitionJoiner(
-            max_pending=self.cfg.max_pending,
-            on_unpaired=lambda kind, key, n=name: self.get_logger().debug(
-                f"[{n}] unpaired {kind} {key}"))
+
+        def on_unpaired(kind: str, key: Any) -> None:
+            self.get_logger().debug(f"[{name}] unpaired {kind} {key}")
+
+        joiner = TransitionJoiner(max_pending=self.cfg.max_pending, on_unpaired=on_unpaired)
         env = _Env(name, joiner)
         self.envs[ns] = env
         sub = self.create_subscription(
             TaskSpecMsg, self._topic(ns, itf.TASK_SPEC),
-            lambda msg, env=env, ns=ns: self._on_spec(env, ns, msg), itf.LATCHED)
+            functools.partial(self._on_spec, env, ns), itf.LATCHED)
         env.spec_topic = sub.topic_name
         env.subscriptions.append(sub)
 

@@ -188,14 +188,14 @@ class RolloutAssembler:
             taken: list[TransitionData] = []
             i = 0
             while len(taken) < steps:
-                t = stream[i]
+                item = stream[i]
                 i += 1
-                usable = self._usable_now(t)
-                done = self._tally(env, t)
+                usable = self._usable_now(item)
+                done = self._tally(env, item)
                 if done is not None:
                     ended.append((len(taken), env, *done))
                 if usable:
-                    taken.append(t)
+                    taken.append(item)
             self._streams[env] = stream[i:]
             self._keys[env] = {(int(s.episode_id), int(s.step_id)) for s in stream[i:]}
             self._consumed[env] = (int(taken[-1].episode_id), int(taken[-1].step_id))

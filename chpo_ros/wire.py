@@ -125,14 +125,16 @@ def decode_observation(buf: bytes, *, obs_dim: int | None = None,
         reward, n_costs = struct.unpack_from("<dI", buf, _ENCAPSULATION + off)
         off += 12
         costs, off = _read_array(buf, _F64, n_costs, off)
-        flags = struct.unpack_from("<5?", buf, _ENCAPSULATION + off)
+        terminated, truncated, success, fallback, rejected = struct.unpack_from(
+            "<5?", buf, _ENCAPSULATION + off)
     except (struct.error, ValueError) as err:
         raise ValueError(f"Observation: truncated sample ({err})") from None
     if obs_dim is not None and n_obs != obs_dim:
         raise ValueError(f"Observation.obs must have length {obs_dim}, got {n_obs}")
     if num_costs is not None and n_costs != num_costs:
         raise ValueError(f"Observation.costs must have length {num_costs}, got {n_costs}")
-    return ObservationData(episode_id, step_id, obs, reward, costs, *flags, stamp, frame)
+    return ObservationData(episode_id, step_id, obs, reward, costs, terminated, truncated,
+                           success, fallback, rejected, stamp, frame)
 
 
 # --------------------------------------------------------------------------- HybridAction
@@ -191,7 +193,7 @@ def decode_action(buf: bytes, *, num_params: int | None = None) -> ActionData:
 # ----------------------------------------------------------------------------- Transition
 _SCALARS = {"u64": struct.Struct("<Q"), "u32": _U32, "i32": struct.Struct("<i"),
             "u8": struct.Struct("<B"), "f64": struct.Struct("<d"), "bool": struct.Struct("<?")}
-_ARRAYS = {"f32[]": _F32, "f64[]": _F64}
+_ARRAYS: dict[str, np.dtype] = {"f32[]": _F32, "f64[]": _F64}
 _TRANSITION = (
     ("sequence", "u64"), ("header", "header"), ("episode_id", "u64"), ("step_id", "u32"),
     ("obs", "f32[]"), ("discrete", "i32"), ("params", "f32[]"),

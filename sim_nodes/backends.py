@@ -20,7 +20,7 @@ import importlib
 import json
 import math
 from collections.abc import Sequence
-from typing import Any, NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol, cast
 
 import numpy as np
 
@@ -187,7 +187,8 @@ class GymBackend:
                 and isinstance(space.spaces[0], spaces.Discrete)
                 and isinstance(space.spaces[1], spaces.Box) and len(space.spaces[1].shape) == 1):
             raise ValueError(f"env needs a Tuple(Discrete, Box((P,))) action space, got {space}")
-        discrete, box = space.spaces
+        discrete = cast(spaces.Discrete, space.spaces[0])  # both checked just above
+        box = cast(spaces.Box, space.spaces[1])
         self._start = int(discrete.start)
         self._box = box
         self._low = np.asarray(box.low, dtype=np.float64)

@@ -140,7 +140,7 @@ class EnvServerNode(ChpoNode):
         self._step_timer: Any = None
         self._finish_timer: Any = None
         self._finish_started = 0.0
-        self._gate_timer = self.create_timer(GATE_PERIOD_S, self._try_start)
+        self._gate_timer: Any = self.create_timer(GATE_PERIOD_S, self._try_start)
         self._stats_timer = (self.create_timer(cfg.stats_period, self._log_stats)
                              if cfg.stats_period > 0 else None)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -218,7 +218,7 @@ class EnvServerNode(ChpoNode):
                                       throttle_duration_sec=1.0)
             return
         if self.cfg.lockstep:
-            out = self.core.on_action(action, now)  # type: ignore[union-attr]
+            out = self.core.on_action(action, now)
             if out:
                 self._publish(out)
         else:
