@@ -219,10 +219,14 @@ class PolicyNode(ChpoNode):
                                             qos_overriding_options=itf.QOS_OVERRIDES)
             self.create_subscription(TaskSpecMsg, prefix + itf.TASK_SPEC,
                                      functools.partial(self._on_spec, env), itf.LATCHED)
-            # raw: serialised samples, decoded by chpo_ros.wire (docs/ros.md, "Lockstep speed")
-            self.create_subscription(Observation, prefix + itf.OBSERVATION,
-                                     functools.partial(self._on_obs, env), itf.CONTROL,
-                                     qos_overriding_options=itf.QOS_OVERRIDES, raw=True)
+            # raw: serialised samples, decoded by chpo_ros.wire (docs/ros.md, "Lockstep speed");
+            # the per-step path keeps the plain closure it was benchmarked with
+            def on_obs(msg: bytes, env: _Env = env) -> None:
+                self._on_obs(env, msg)
+
+            self.create_subscription(Observation, prefix + itf.OBSERVATION, on_obs,
+                                     itf.CONTROL, qos_overriding_options=itf.QOS_OVERRIDES,
+                                     raw=True)
             self.envs.append(env)
         self._told_waiting = False
         self.rejected_updates: list[str] = []
