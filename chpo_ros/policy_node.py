@@ -177,7 +177,7 @@ class PolicyNode(ChpoNode):
         desc = ParameterDescriptor(
             description="Log a line for every finished episode (default: true in eval mode; "
             "false in train mode, where the learner logs each epoch's episodes and a log line "
-            "at every episode end added ~0.4 ms to the p99 of the step round trip, docs/ros.md).",
+            "at every episode end added ~0.4 ms to the p99 of the step period, docs/ros.md).",
             type=ParameterType.PARAMETER_BOOL, read_only=True)
         self.log_episodes = bool(self.declare_parameter("log_episodes", not train, desc).value)
         self.train_cfg: TrainConfig | None = None
