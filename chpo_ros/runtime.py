@@ -37,6 +37,10 @@ DEFAULT_EXECUTOR = "events"
 """Every node's default: rclpy's EventsExecutor (C++ dispatch; about 40 % less CPU per message
 than SingleThreadedExecutor, whose every spin_once rebuilds its wait set in Python)."""
 SPIN_STEP_S = 0.1
+CHECK_PERIOD_S = 0.02
+"""How long :func:`run_nodes` spins between its stop checks while events keep coming (with
+the EventsExecutor ``spin_once`` handles one event, and checking after every one cost ~8 %
+of a composed graph's CPU, py-spy). A node that finishes ends the wait at once."""
 FLUSH_TIMEOUT_S = 5.0
 """How long a stopping node waits for its subscribers to acknowledge what it published.
 Longer than Fast DDS's default heartbeat period (3 s; chpo-launch's profile makes it 0.1 s):
@@ -51,13 +55,25 @@ class ChpoNode(Node):
 
     def __init__(self, node_name: str, **kwargs: Any):
         super().__init__(node_name, **kwargs)
-        self.finished = False
-        """Set by the node when its work is done (the spin loop then ends)."""
+        self._finished = False
+        self.on_finished: Callable[[], None] | None = None
+        """Called when ``finished`` becomes true (:func:`run_nodes` sets it)."""
         self.exit_code = 0
         desc = ParameterDescriptor(
             description=f"Executor used by this node's process, one of {list(EXECUTORS)}.",
             type=ParameterType.PARAMETER_STRING, read_only=True)
         self.declare_parameter("executor", DEFAULT_EXECUTOR, desc)
+
+    @property
+    def finished(self) -> bool:
+        """Set by the node when its work is done (the spin loop then ends)."""
+        return self._finished
+
+    @finished.setter
+    def finished(self, value: bool) -> None:
+        self._finished = bool(value)
+        if value and self.on_finished is not None:
+            self.on_finished()
 
     @property
     def executor_kind(self) -> str:
@@ -118,14 +134,25 @@ def run_nodes(nodes: Sequence[ChpoNode], executor: Executor, stop: Callable[[], 
               done: Callable[[], bool] | None = None) -> None:
     """Spin ``nodes`` in bounded steps until ``stop()``, the context ends, or ``done()``
     (default: any node is ``finished``); then call every node's ``on_stop``."""
+    finished_now = [False]
+
+    def note_finished() -> None:
+        finished_now[0] = True
+
     for node in nodes:
         executor.add_node(node)
+        node.on_finished = note_finished
     if done is None:
         def done() -> bool:
             return any(n.finished for n in nodes)
     context = nodes[0].context
     while not stop() and context.ok() and not done():
-        executor.spin_once(timeout_sec=SPIN_STEP_S)
+        until = time.monotonic() + CHECK_PERIOD_S  # CHECK_PERIOD_S says why not every event
+        finished_now[0] = False
+        while True:
+            executor.spin_once(timeout_sec=SPIN_STEP_S)
+            if finished_now[0] or time.monotonic() >= until:
+                break
 
     def spin(seconds: float) -> None:
         deadline = time.monotonic() + seconds
