@@ -39,8 +39,8 @@ than SingleThreadedExecutor, whose every spin_once rebuilds its wait set in Pyth
 SPIN_STEP_S = 0.1
 CHECK_PERIOD_S = 0.02
 """How long :func:`run_nodes` spins between its stop checks while events keep coming (with
-the EventsExecutor ``spin_once`` handles one event, and checking after every one cost ~8 %
-of a composed graph's CPU, py-spy). A node that finishes ends the wait at once."""
+the EventsExecutor ``spin_once`` handles one event; checking after every one cost ~3-4 % of
+a composed graph's CPU, py-spy). A node that finishes ends the wait at once."""
 FLUSH_TIMEOUT_S = 5.0
 """How long a stopping node waits for its subscribers to acknowledge what it published.
 Longer than Fast DDS's default heartbeat period (3 s; chpo-launch's profile makes it 0.1 s):
