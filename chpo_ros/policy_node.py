@@ -377,15 +377,14 @@ class PolicyNode(ChpoNode):
 
     def on_stop(self, spin: Callable[[float], None]) -> None:
         self.log_stats()
+        summary = self.episode_summary()
         if self.cfg.episodes_json:
             path = Path(self.cfg.episodes_json)
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_name(path.name + ".tmp")
-            tmp.write_text(json.dumps({"version": self.core.version,
-                                       "summary": self.episode_summary(),
+            tmp.write_text(json.dumps({"version": self.core.version, "summary": summary,
                                        "episodes": self.episode_records()}, indent=1))
             tmp.replace(path)
-        summary = self.episode_summary()
         if summary["episodes"]:
             self.get_logger().info(
                 f"{summary['episodes']} episode(s): mean return {summary['return']:.3f}, "
