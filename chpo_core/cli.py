@@ -1,9 +1,10 @@
-"""The ``chpo`` command: ``chpo train`` and ``chpo eval``.
+"""The ``chpo`` command: ``chpo train``, ``chpo eval`` and ``chpo sweep``.
 
     chpo train --task moving --algo chpo --cost-limit 1.0 --seed 0 --out runs/moving
     chpo train --resume runs/moving
     chpo eval --run runs/moving --episodes 40 --seed 1 --json eval.json [--stochastic]
               [--render DIR]
+    chpo sweep benchmarks/table1.yaml --out runs/table1 [--workers 2] [--backend ray]
 
 Every field of :class:`chpo_core.config.TrainConfig` is a ``chpo train`` flag, its help
 text being the field's docstring.
@@ -73,6 +74,19 @@ def build_parser() -> argparse.ArgumentParser:
                     help="sample actions instead of argmax / mean")
     ev.add_argument("--json", help="write the summary to this file")
     ev.add_argument("--render", metavar="DIR", help="write trajectory PNGs of the episodes")
+    sw = sub.add_parser("sweep", help="train and evaluate a grid of runs (resumable; "
+                        "docs/sweeps.md)")
+    sw.add_argument("grid", help="grid file (YAML): base, grid and eval sections")
+    sw.add_argument("--out", required=True, help="sweep folder: one run folder per run, "
+                    "results.json, results.md")
+    sw.add_argument("--workers", type=int, default=None,
+                    help="runs at a time (default: this machine's cores; with --ray-address, "
+                    "the cluster's CPUs)")
+    sw.add_argument("--backend", choices=("local", "ray"), default="local",
+                    help="local worker processes, or Ray tasks (pip install 'chpo[ray]')")
+    sw.add_argument("--ray-address", metavar="ADDR", default=None,
+                    help="join this Ray cluster (DIR on storage every node shares) instead of "
+                    "starting a local Ray instance")
     return parser
 
 
@@ -99,21 +113,24 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _eval(args: argparse.Namespace) -> int:
-    from chpo_core.algos import load_actor
-    from chpo_core.checkpoint import load_checkpoint
-    from chpo_core.config import TrainConfig
-    from chpo_core.evaluation import evaluate
-    from chpo_core.tasks import make_task
+def _sweep(args: argparse.Namespace) -> int:
+    from chpo_core.sweep import SweepError, load_grid, run_sweep
 
-    state = load_checkpoint(Path(args.run) / "checkpoint.pt")
-    config = TrainConfig.from_dict(state["config"])
-    model = load_actor(state)
-    task = make_task(config.task, **config.task_kwargs())
-    summary, batch = evaluate(model, task, args.episodes, seed=args.seed,
-                              stochastic=args.stochastic, cost_limits=config.cost_limits,
-                              record=bool(args.render))
-    summary.update(task=config.task, algo=config.algo, run=str(args.run))
+    try:
+        sweep = load_grid(args.grid)
+        failed = run_sweep(sweep, args.out, workers=args.workers, backend=args.backend,
+                           ray_address=args.ray_address)
+    except SweepError as err:
+        print(f"chpo sweep: {err}", file=sys.stderr)
+        return 2
+    return 1 if failed else 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from chpo_core.evaluation import evaluate_run
+
+    summary, batch = evaluate_run(args.run, args.episodes, seed=args.seed,
+                                  stochastic=args.stochastic, record=bool(args.render))
     _print_eval(summary)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -122,7 +139,7 @@ def _eval(args: argparse.Namespace) -> int:
         from chpo_core.render import plot_trajectory
 
         for i in range(min(args.episodes, 10)):
-            title = (f"{config.algo} on {config.task}, eval episode {i}: return "
+            title = (f"{summary['algo']} on {summary['task']}, eval episode {i}: return "
                      f"{batch.returns[i]:.2f}, cost {batch.costs[i].sum():.1f}")
             plot_trajectory(batch.scenes[i], batch.positions[i],
                             Path(args.render) / f"episode{i}.png", title=title,
@@ -142,6 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "train":
         return _train(args)
+    if args.command == "sweep":
+        return _sweep(args)
     return _eval(args)
 
 

@@ -8,6 +8,7 @@ parameters); ``stochastic=True`` samples instead.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -44,6 +45,11 @@ def evaluate(model: Actor, task: HybridTask[Any], episodes: int = 40,
     batch = run_episodes(task, policy_adapter(model, stochastic, seed), episodes,
                          seed=eval_seed(seed), record=record)
     summary: dict[str, Any] = batch.summary()
+    # Per episode as well: pooled statistics over several runs (Table 1's mean ± std over
+    # the 120 episodes of 3 seeds) need the episodes, not each run's mean and std.
+    summary["episode_returns"] = batch.returns.tolist()
+    summary["episode_costs"] = batch.costs.sum(axis=1).tolist()
+    summary["episode_success"] = batch.success.astype(bool).tolist()
     summary["deterministic"] = not stochastic
     summary["eval_seed"] = eval_seed(seed)
     if cost_limits is not None:
@@ -52,4 +58,23 @@ def evaluate(model: Actor, task: HybridTask[Any], episodes: int = 40,
         summary["cost_limit"] = limits[0] if len(limits) == 1 else limits
         summary["cost_means"] = per_signal.tolist()
         summary["constraint_satisfied"] = bool(np.all(per_signal <= np.asarray(limits)))
+    return summary, batch
+
+
+def evaluate_run(run: str | Path, episodes: int = 40, seed: int = 1, stochastic: bool = False,
+                 record: bool = False) -> tuple[dict[str, Any], EpisodeBatch]:
+    """:func:`evaluate` the final policy of a run folder (its ``checkpoint.pt``) on its own
+    task and limits: what ``chpo eval`` does; the summary names the task, algo and run."""
+    from chpo_core.algos import load_actor
+    from chpo_core.checkpoint import load_checkpoint
+    from chpo_core.config import TrainConfig
+    from chpo_core.tasks import make_task
+
+    state = load_checkpoint(Path(run) / "checkpoint.pt")
+    config = TrainConfig.from_dict(state["config"])
+    task = make_task(config.task, **config.task_kwargs())
+    summary, batch = evaluate(load_actor(state), task, episodes, seed=seed,
+                              stochastic=stochastic, cost_limits=config.cost_limits,
+                              record=record)
+    summary.update(task=config.task, algo=config.algo, run=str(run))
     return summary, batch

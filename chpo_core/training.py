@@ -19,6 +19,7 @@ uninterrupted run's (wall-clock columns aside).
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import time
@@ -26,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from chpo_core.algos import make_algorithm
-from chpo_core.checkpoint import load_checkpoint, save_checkpoint
+from chpo_core.checkpoint import load_checkpoint, save_checkpoint, write_text_atomic
 from chpo_core.config import TrainConfig
 from chpo_core.evaluation import evaluate
 
@@ -35,7 +36,12 @@ TIME_COLUMNS = ("time/elapsed", "time/steps_per_second", "time/rollout_s", "time
 
 
 class ProgressLog:
-    """``progress.csv`` plus TensorBoard; rows after ``keep_epochs`` are dropped on resume."""
+    """``progress.csv`` plus TensorBoard; rows after ``keep_epochs`` are dropped on resume.
+
+    The CSV is rewritten whole after every epoch through a temporary file and a rename, so a
+    kill at any moment leaves the previous epoch's complete file: the rows a resume keeps are
+    always epochs ``1 .. keep_epochs`` (checked), whatever was cut off after the checkpoint.
+    """
 
     def __init__(self, out: Path, keep_epochs: int | None = None, tensorboard: bool = True):
         self.path = out / "progress.csv"
@@ -43,19 +49,28 @@ class ProgressLog:
         if keep_epochs is not None and self.path.exists():
             with open(self.path, newline="") as f:
                 self.rows = [r for r in csv.DictReader(f) if int(r["epoch"]) <= keep_epochs]
+            epochs = [int(r["epoch"]) for r in self.rows]
+            if epochs != list(range(1, keep_epochs + 1)):
+                raise ValueError(f"{self.path}: the checkpoint is at epoch {keep_epochs} but the "
+                                 f"file's epochs up to it are {_epoch_ranges(epochs)}; the run "
+                                 "cannot be resumed with a contiguous log")
         self.writer = None
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 
-            self.writer = SummaryWriter(str(out / "tb"), purge_step=keep_epochs)
+            # Events are indexed by env step: drop those logged after the kept rows.
+            purge = None
+            if keep_epochs is not None:
+                purge = int(self.rows[-1]["global_step"]) + 1 if self.rows else 0
+            self.writer = SummaryWriter(str(out / "tb"), purge_step=purge)
 
     def append(self, row: dict[str, Any]) -> None:
         self.rows.append(row)
-        fields = list(self.rows[0].keys())
-        with open(self.path, "w", newline="") as f:  # rewritten whole: tiny, and crash-safe
-            writer = csv.DictWriter(f, fieldnames=fields)
-            writer.writeheader()
-            writer.writerows(self.rows)
+        text = io.StringIO()
+        writer = csv.DictWriter(text, fieldnames=list(self.rows[0].keys()))
+        writer.writeheader()
+        writer.writerows(self.rows)
+        write_text_atomic(self.path, text.getvalue())  # tiny; whole-or-nothing on a kill
         if self.writer is not None:
             for key, value in row.items():
                 if isinstance(value, (int, float)) and key not in ("epoch", "global_step"):
@@ -68,6 +83,17 @@ class ProgressLog:
     def close(self) -> None:
         if self.writer is not None:
             self.writer.close()
+
+
+def _epoch_ranges(epochs: list[int]) -> str:
+    """``[1, 2, 3, 7, 8]`` -> ``'1-3, 7-8'`` (for error messages)."""
+    spans: list[list[int]] = []
+    for epoch in epochs:
+        if spans and epoch == spans[-1][1] + 1:
+            spans[-1][1] = epoch
+        else:
+            spans.append([epoch, epoch])
+    return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in spans) or "none"
 
 
 def train(config: TrainConfig | None, out: str | Path, resume: bool = False,
@@ -122,15 +148,30 @@ def train(config: TrainConfig | None, out: str | Path, resume: bool = False,
     if evaluate_at_end and algo.epoch == math.ceil(cfg.total_steps / cfg.steps_per_epoch):
         summary, _ = evaluate(algo.actor, algo.task, cfg.eval_episodes, seed=cfg.seed,
                               cost_limits=cfg.cost_limits)
-        summary.update(train_seconds=row.get("time/elapsed"), env_steps=algo.global_step,
-                       ca_ratio=row.get("switch/ca_ratio"), algo=cfg.algo, task=cfg.task)
-        (out / "eval.json").write_text(json.dumps(summary, indent=2))
-        result["eval"] = summary
-        from chpo_core.plots import plot_curves
-
-        plot_curves(out / "progress.csv", out / "curves.png", cfg.cost_limits,
-                    title=f"{cfg.algo.upper()} on {cfg.task}, seed {cfg.seed}")
+        last = row or (log.rows[-1] if log.rows else {})  # resumed with no epoch left: {}
+        result["eval"] = finish_run(out, cfg, summary, last, algo.global_step)
     return result
+
+
+def finish_run(out: str | Path, cfg: TrainConfig, summary: dict[str, Any],
+               last_row: dict[str, Any], env_steps: int) -> dict[str, Any]:
+    """Complete a trained run folder: the eval ``summary`` with the training figures added
+    (``train_seconds``, ``env_steps``, the final C/A ratio) as ``eval.json`` (atomically),
+    and ``curves.png``. ``last_row`` is the last progress row (values or CSV strings)."""
+    out = Path(out)
+    summary.update(train_seconds=_float_or_none(last_row.get("time/elapsed")),
+                   env_steps=env_steps, ca_ratio=_float_or_none(last_row.get("switch/ca_ratio")),
+                   algo=cfg.algo, task=cfg.task)
+    write_text_atomic(out / "eval.json", json.dumps(summary, indent=2))
+    from chpo_core.plots import plot_curves
+
+    plot_curves(out / "progress.csv", out / "curves.png", cfg.cost_limits,
+                title=f"{cfg.algo.upper()} on {cfg.task}, seed {cfg.seed}")
+    return summary
+
+
+def _float_or_none(value: Any) -> float | None:
+    return None if value is None or value == "" else float(value)
 
 
 def _bar_fields(row: dict[str, Any]) -> dict[str, str]:
