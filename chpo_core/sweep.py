@@ -205,7 +205,8 @@ def _expand(grid: dict[str, Any], base: dict[str, Any], base_fields: dict[str, A
         axes.append((key, name, [_coerce(name, v, f"{where}.{key}") for v in values]))
     runs = []
     for combo in itertools.product(*(values for _, _, values in axes)):
-        values = {key: value for (key, _, _), value in zip(axes, combo, strict=True)}
+        values = {key: _as_written(key, value)
+                  for (key, _, _), value in zip(axes, combo, strict=True)}
         fields = {**SWEEP_DEFAULTS, **base_fields,
                   **{name: value for (_, name, _), value in zip(axes, combo, strict=True)}}
         name = run_name(values)
@@ -215,6 +216,13 @@ def _expand(grid: dict[str, Any], base: dict[str, Any], base_fields: dict[str, A
             raise SweepError(f"{where}: run {name}: {err}") from None
         runs.append(RunSpec(name, values, config))
     return runs
+
+
+def _as_written(key: str, value: Any) -> Any:
+    """A grid value as the file's key spells it (``cost_limit: 1.5``, not ``(1.5,)``)."""
+    if key == "cost_limit" and isinstance(value, tuple) and len(value) == 1:
+        return value[0]
+    return value
 
 
 def _spelling(keys: dict[str, Any], name: str) -> str:

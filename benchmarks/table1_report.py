@@ -1,0 +1,313 @@
+"""Table 1 and the paper's figures from a ``chpo sweep`` folder (docs/sweeps.md).
+
+    .venv/bin/python benchmarks/table1_report.py runs/table1 [--out benchmarks/results]
+
+Reads ``SWEEP/results.json`` (one row per finished run, with each run's held-out episodes)
+and every run's ``progress.csv``; writes into ``--out`` (default: the sweep folder):
+
+* ``table1.md``: rows task x cost limit, columns methods; each cell the reward and the cost,
+  mean ± std over the pooled held-out episodes of all seeds (3 seeds x 40 = 120 in Table 1),
+  a check mark where the mean cost is within the limit, the best reward among the methods
+  within the limit in bold, and CHPO's realised C/A ratio (mean over seeds);
+* ``table1.json``: the rows the table was made from (``results.json``'s, per run);
+* ``curves_TASK.png``: training reward and cost against env steps per method, mean over
+  seeds with a ± 1 std band, one column per limit, the limit dashed (Figs. 2, 4, 5);
+* ``chpo_vs_hpo.png``: CHPO against HPO on every task, at limit 1 or the lowest one
+  (Figs. 3, 6);
+* ``ca_study.png``: held-out reward and cost of every CHPO run against its realised C/A ratio
+  (Figs. 7, 8; the ratios come from ``switch_margin``, docs/sweeps.md).
+
+HPO ignores the limit while training, so its runs stand in every limit row of their task
+unless the sweep ran HPO at that very limit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+METHODS = ("chpo", "hppo-lag", "paddpg-lag", "pdqn-rco", "hpo")
+"""Column order: the paper's four methods, then the unconstrained ablation."""
+LABELS = {"chpo": "CHPO", "hppo-lag": "HPPO-Lag", "paddpg-lag": "PADDPG-Lag",
+          "pdqn-rco": "PDQN-Rco", "hpo": "HPO"}
+TASKS = ("moving", "sliding", "hardmove", "parking")
+LIMIT_FREE = ("hpo",)
+"""Methods whose training does not depend on the cost limit."""
+CHECK = "✓"
+
+
+def load_rows(sweep: Path) -> list[dict[str, Any]]:
+    path = sweep / "results.json"
+    if not path.exists():
+        raise SystemExit(f"{path} not found: run chpo sweep first")
+    rows = json.loads(path.read_text())
+    for row in rows:
+        for key in ("task", "algo", "cost_limit", "episode_returns", "episode_costs"):
+            if key not in row:
+                raise SystemExit(f"{path}: row {row.get('run')} has no {key!r} (a sweep made "
+                                 "before per-episode results were kept: rerun its eval)")
+    return rows
+
+
+def _ordered(values: Sequence[Any], order: Sequence[Any]) -> list[Any]:
+    present = set(values)
+    return [v for v in order if v in present] + sorted(present - set(order), key=str)
+
+
+def cell_runs(rows: Sequence[dict[str, Any]], task: str, limit: float, algo: str
+              ) -> list[dict[str, Any]]:
+    """The runs of one table cell (see the module docstring for HPO)."""
+    same = [r for r in rows if r["task"] == task and r["algo"] == algo]
+    exact = [r for r in same if r["cost_limit"] == limit]
+    if exact or algo not in LIMIT_FREE or not same:
+        return exact
+    first = same[0]["cost_limit"]  # the limit HPO was run at, logged only
+    return [r for r in same if r["cost_limit"] == first]
+
+
+def pooled(runs: Sequence[dict[str, Any]], limit: float) -> dict[str, Any]:
+    """Mean ± std of reward and cost over the pooled episodes of ``runs``."""
+    returns = np.concatenate([np.asarray(r["episode_returns"], dtype=float) for r in runs])
+    costs = np.concatenate([np.asarray(r["episode_costs"], dtype=float) for r in runs])
+    ca = [r["ca_ratio"] for r in runs if r.get("ca_ratio") is not None]
+    return {"reward_mean": float(returns.mean()), "reward_std": float(returns.std()),
+            "cost_mean": float(costs.mean()), "cost_std": float(costs.std()),
+            "episodes": len(returns), "seeds": len(runs),
+            "within": bool(costs.mean() <= limit),
+            "ca_ratio": float(np.mean(ca)) if ca else None}
+
+
+def table(rows: Sequence[dict[str, Any]]) -> tuple[list[str], list[float], list[str],
+                                                   dict[tuple[str, float, str], dict[str, Any]]]:
+    """Tasks, limits and methods present, and the pooled cell of each (task, limit, algo)."""
+    tasks = _ordered([r["task"] for r in rows], TASKS)
+    methods = _ordered([r["algo"] for r in rows], METHODS)
+    limits = sorted({float(r["cost_limit"]) for r in rows if r["algo"] not in LIMIT_FREE}
+                    or {float(r["cost_limit"]) for r in rows})
+    cells = {}
+    for task in tasks:
+        for limit in limits:
+            for algo in methods:
+                runs = cell_runs(rows, task, limit, algo)
+                if runs:
+                    cells[task, limit, algo] = pooled(runs, limit)
+    return tasks, limits, methods, cells
+
+
+def table_markdown(rows: Sequence[dict[str, Any]], sweep: Path) -> str:
+    tasks, limits, methods, cells = table(rows)
+    episodes = sorted({c["episodes"] for c in cells.values()})
+    seeds = sorted({c["seeds"] for c in cells.values()})
+    lines = [
+        "# Table 1: held-out reward and cost", "",
+        f"From `{sweep}` ({len(rows)} finished runs). Each cell: reward / cost, mean ± std over "
+        f"the pooled held-out episodes of every seed ({'/'.join(map(str, episodes))} episodes "
+        f"from {'/'.join(map(str, seeds))} seeds); {CHECK}: the mean cost is within the limit; "
+        "**bold**: the best reward among the methods within the limit. HPO ignores the limit "
+        "in training. C/A: CHPO's realised ratio of cost updates, mean over seeds.", "",
+        "| task | limit | " + " | ".join(LABELS.get(m, m) for m in methods)
+        + (" | CHPO C/A |" if "chpo" in methods else " |"),
+        "|---|---:|" + "---:|" * (len(methods) + ("chpo" in methods))]
+    for task in tasks:
+        for limit in limits:
+            present = {m: cells[task, limit, m] for m in methods if (task, limit, m) in cells}
+            if not present:
+                continue
+            within = [c["reward_mean"] for c in present.values() if c["within"]]
+            best = max(within) if within else None
+            row = [task, f"{limit:g}"]
+            for m in methods:
+                c = present.get(m)
+                if c is None:
+                    row.append("")
+                    continue
+                reward = f"{c['reward_mean']:.2f} ± {c['reward_std']:.2f}"
+                if c["reward_mean"] == best:  # the same pooled numbers: exact ties are ties
+                    reward = f"**{reward}**"
+                cost = f"{c['cost_mean']:.2f} ± {c['cost_std']:.2f}" + (
+                    f" {CHECK}" if c["within"] else "")
+                row.append(f"{reward} / {cost}")
+            if "chpo" in methods:
+                ca = present.get("chpo", {}).get("ca_ratio")
+                row.append("" if ca is None else f"{ca:.2f}")
+            lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------- figures
+
+
+def read_curve(run: Path, key: str, smooth: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """Env steps and a trailing ``smooth``-epoch mean of one progress column (NaN-aware)."""
+    with open(run / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    steps = np.array([float(r["global_step"]) for r in rows])
+    values = np.array([float(r[key]) if r.get(key) not in (None, "") else np.nan for r in rows])
+    out = np.full_like(values, np.nan)
+    for i in range(len(values)):
+        window = values[max(0, i + 1 - smooth): i + 1]
+        if np.isfinite(window).any():
+            out[i] = np.nanmean(window)
+    return steps, out
+
+
+def seed_band(sweep: Path, runs: Sequence[dict[str, Any]], key: str
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Mean and std over seeds of a progress column, on the epochs every seed has."""
+    curves = [read_curve(sweep / r["run"], key) for r in runs
+              if (sweep / r["run"] / "progress.csv").exists()]
+    if not curves:
+        return None
+    n = min(len(steps) for steps, _ in curves)
+    stacked = np.stack([values[:n] for _, values in curves])
+    return curves[0][0][:n], np.nanmean(stacked, axis=0), np.nanstd(stacked, axis=0)
+
+
+def _plot_band(ax: Any, band: tuple[np.ndarray, np.ndarray, np.ndarray] | None, label: str,
+               color: Any) -> None:
+    if band is None:
+        return
+    steps, mean, std = band
+    ax.plot(steps, mean, color=color, label=label, lw=1.3)
+    ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2, lw=0)
+
+
+def plot_task_curves(rows: Sequence[dict[str, Any]], sweep: Path, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks, limits, methods, _ = table(rows)
+    colors = dict(zip(METHODS, plt.get_cmap("tab10").colors, strict=False))
+    written = []
+    for task in tasks:
+        fig, axes = plt.subplots(2, len(limits), figsize=(4.2 * len(limits), 6.4),
+                                 squeeze=False)
+        for j, limit in enumerate(limits):
+            for m in methods:
+                runs = cell_runs(rows, task, limit, m)
+                for i, key in enumerate(("charts/episodic_return", "charts/episodic_cost")):
+                    _plot_band(axes[i][j], seed_band(sweep, runs, key),
+                               f"{LABELS.get(m, m)} ({len(runs)} seeds)", colors.get(m))
+            axes[1][j].axhline(limit, color="k", ls="--", lw=1, label=f"limit {limit:g}")
+            axes[0][j].set_title(f"{task}, limit {limit:g}: reward")
+            axes[1][j].set_title(f"{task}, limit {limit:g}: cost")
+            for ax in axes[:, j]:
+                ax.set_xlabel("env steps")
+                ax.grid(alpha=0.3)
+        axes[1][0].legend(fontsize=7)
+        fig.tight_layout()
+        path = out / f"curves_{task}.png"
+        fig.savefig(path, dpi=90)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def plot_chpo_vs_hpo(rows: Sequence[dict[str, Any]], sweep: Path, out: Path) -> Path | None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks, limits, _, _ = table(rows)
+    tasks = [t for t in tasks if any(r["task"] == t and r["algo"] == "hpo" for r in rows)
+             and any(r["task"] == t and r["algo"] == "chpo" for r in rows)]
+    if not tasks:
+        return None
+    limit = 1.0 if 1.0 in limits else limits[0]
+    fig, axes = plt.subplots(2, len(tasks), figsize=(4.2 * len(tasks), 6.4), squeeze=False)
+    for j, task in enumerate(tasks):
+        for m, color in (("chpo", "tab:blue"), ("hpo", "tab:orange")):
+            runs = cell_runs(rows, task, limit, m)
+            for i, key in enumerate(("charts/episodic_return", "charts/episodic_cost")):
+                _plot_band(axes[i][j], seed_band(sweep, runs, key), LABELS[m], color)
+        axes[1][j].axhline(limit, color="k", ls="--", lw=1, label=f"limit {limit:g}")
+        axes[0][j].set_title(f"{task}: reward")
+        axes[1][j].set_title(f"{task}: cost (limit {limit:g})")
+        for ax in axes[:, j]:
+            ax.set_xlabel("env steps")
+            ax.grid(alpha=0.3)
+    axes[1][0].legend(fontsize=7)
+    fig.tight_layout()
+    path = out / "chpo_vs_hpo.png"
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def plot_ca_study(rows: Sequence[dict[str, Any]], out: Path) -> Path | None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [r for r in rows if r["algo"] == "chpo" and r.get("ca_ratio") is not None
+            and math.isfinite(r["ca_ratio"])]
+    if not runs:
+        return None
+    tasks = _ordered([r["task"] for r in runs], TASKS)
+    limits = sorted({float(r["cost_limit"]) for r in runs})
+    colors = dict(zip(limits, plt.get_cmap("viridis")(np.linspace(0, 0.85, len(limits))),
+                      strict=True))
+    fig, axes = plt.subplots(2, len(tasks), figsize=(4.2 * len(tasks), 6.4), squeeze=False)
+    for j, task in enumerate(tasks):
+        for limit in limits:
+            group = [r for r in runs if r["task"] == task and float(r["cost_limit"]) == limit]
+            if not group:
+                continue
+            ca = [r["ca_ratio"] for r in group]
+            for i, key in enumerate(("reward", "cost")):
+                axes[i][j].errorbar(ca, [r[f"{key}_mean"] for r in group],
+                                    yerr=[r[f"{key}_std"] for r in group], fmt="o", ms=4,
+                                    capsize=2, color=colors[limit], label=f"limit {limit:g}")
+            axes[1][j].axhline(limit, color=colors[limit], ls="--", lw=1)
+        axes[0][j].set_title(f"{task}: held-out reward")
+        axes[1][j].set_title(f"{task}: held-out cost")
+        for ax in axes[:, j]:
+            ax.set_xlabel("realised C/A ratio (cost updates / updates)")
+            ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    path = out / "ca_study.png"
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def report(sweep: Path, out: Path | None = None) -> list[Path]:
+    """Write the table, its rows and the figures; returns the files written."""
+    out = out or sweep
+    out.mkdir(parents=True, exist_ok=True)
+    rows = load_rows(sweep)
+    if not rows:
+        raise SystemExit(f"{sweep}/results.json has no finished run yet")
+    (out / "table1.md").write_text(table_markdown(rows, sweep))
+    (out / "table1.json").write_text(json.dumps(rows, indent=1) + "\n")
+    written = [out / "table1.md", out / "table1.json", *plot_task_curves(rows, sweep, out)]
+    for path in (plot_chpo_vs_hpo(rows, sweep, out), plot_ca_study(rows, out)):
+        if path is not None:
+            written.append(path)
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("sweep", type=Path, help="a chpo sweep folder")
+    parser.add_argument("--out", type=Path, help="output folder (default: the sweep folder)")
+    args = parser.parse_args(argv)
+    for path in report(args.sweep, args.out):
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,337 @@
+"""``chpo sweep``: grid files, the run folders, local == Ray, resume after SIGKILL, the report.
+
+The tiny grid trains Moving with 4 envs x 40 steps for 8 epochs (1280 steps); its cost limit
+0.1 with the 'inside' cost makes CHPO switch to cost updates, and the held-out episodes are
+sampled (stochastic), so the four runs give four different rows: a row equal across two
+sweeps means equal weights, not a policy that stands still in every run.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from chpo_core.cli import main
+from chpo_core.config import TrainConfig
+from chpo_core.sweep import (
+    TIMING_KEYS,
+    EvalSettings,
+    SweepError,
+    load_grid,
+    parse_grid,
+    run_name,
+    run_sweep,
+)
+from chpo_core.training import TIME_COLUMNS, train
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY_GRID = """\
+base:
+  task: moving
+  total_steps: 1280
+  num_envs: 4
+  rollout_steps: 40
+  update_epochs: 2
+  checkpoint_every: 3
+  cost_limit: 0.1
+  cost_mode: inside
+grid:
+  algo: [chpo, hpo]
+  seed: [0, 1]
+eval:
+  episodes: 5
+  stochastic: true
+"""
+TINY_EPOCHS = 8
+NAMES = ["algo=chpo,seed=0", "algo=chpo,seed=1", "algo=hpo,seed=0", "algo=hpo,seed=1"]
+
+
+def without_timing(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in rows]
+
+
+def progress_rows(run: Path):
+    with open(run / "progress.csv", newline="") as f:
+        return [{k: v for k, v in r.items() if k not in TIME_COLUMNS} for r in csv.DictReader(f)]
+
+
+@pytest.fixture(scope="module")
+def grid_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("grid") / "tiny.yaml"
+    path.write_text(TINY_GRID)
+    return path
+
+
+@pytest.fixture(scope="module")
+def local_sweep(grid_file, tmp_path_factory):
+    """The tiny grid, uninterrupted, on two local worker processes."""
+    out = tmp_path_factory.mktemp("local")
+    lines: list[str] = []
+    assert run_sweep(load_grid(grid_file), out, workers=2, backend="local",
+                     log=lines.append) == []
+    return out, lines
+
+
+# ---------------------------------------------------------------------------- the grid file
+
+
+def test_grid_expands_every_combination_in_file_order():
+    sweep = parse_grid({
+        "base": {"task": "moving", "total_steps": 3200, "learning_rate": "1e-4"},
+        "grid": [{"algo": ["chpo", "hppo-lag"], "cost_limit": [1, 1.5]},
+                 {"algo": ["hpo"], "num_zones": [4, 8]}],
+        "eval": {"episodes": 3, "seed": 7}})
+    assert [r.name for r in sweep.runs] == [
+        "algo=chpo,cost_limit=1", "algo=chpo,cost_limit=1.5", "algo=hppo-lag,cost_limit=1",
+        "algo=hppo-lag,cost_limit=1.5", "algo=hpo,num_zones=4", "algo=hpo,num_zones=8"]
+    first, last = sweep.runs[1].config, sweep.runs[-1].config
+    assert first.cost_limits == (1.5,) and first.algo == "chpo" and first.total_steps == 3200
+    assert first.learning_rate == 1e-4  # YAML reads 1e-4 as text; a float field takes it
+    assert first.torch_threads == 1  # the sweep's default: one core per run
+    assert last.num_zones == 8 and last.cost_limits == (1.0,)
+    assert sweep.runs[1].values == {"algo": "chpo", "cost_limit": 1.5}
+    assert sweep.grid_keys == ("algo", "cost_limit", "num_zones")
+    assert sweep.eval == EvalSettings(episodes=3, seed=7, stochastic=False)
+    # A grid that sets torch_threads keeps it; epochs are whole (3200 / 3200 x 1).
+    two = parse_grid({"grid": {"torch_threads": [2]}})
+    assert two.runs[0].config.torch_threads == 2 and two.runs[0].name == "torch_threads=2"
+    assert sweep.runs[0].env_steps == 3200
+
+
+def test_run_names_are_readable_and_exact():
+    assert run_name({}) == "run"
+    assert run_name({"cost_limits": (1.0, 0.5), "normalize_obs": False, "lr": 3e-05,
+                     "speed_limit": None}) == \
+        "cost_limits=1+0.5,normalize_obs=false,lr=3e-05,speed_limit=None"
+    assert run_name({"task": "a/b c"}) == "task=a_b_c"
+
+
+@pytest.mark.parametrize(("document", "needles"), [
+    ([1, 2], ["expected a mapping", "[1, 2]"]),
+    ({"bsae": {"task": "moving"}}, ["unknown section 'bsae'", "'task': 'moving'"]),
+    ({"base": {"totl_steps": 10}}, ["base", "unknown key 'totl_steps'", "value 10"]),
+    ({"grid": {"sed": [0, 1]}}, ["grid", "unknown key 'sed'", "[0, 1]"]),
+    ({"eval": {"episods": 5}}, ["eval", "unknown key 'episods'", "value 5"]),
+    ({"eval": {"episodes": "five"}}, ["eval.episodes", "int", "'five'"]),
+    ({"eval": {"episodes": 0}}, ["eval.episodes", ">= 1", "0"]),
+    ({"grid": {"seed": 0}}, ["seed", "non-empty list", "got 0"]),
+    ({"grid": {"seed": []}}, ["seed", "non-empty list", "[]"]),
+    ({"base": {"total_steps": "many"}}, ["base.total_steps", "integer", "'many'"]),
+    ({"grid": {"normalize_obs": [1]}}, ["normalize_obs", "true or false", "got 1"]),
+    ({"base": {"seed": 0}, "grid": {"seed": [1, 2]}}, ["'seed' is set in base too", "[1, 2]"]),
+    ({"grid": {"cost_limit": [1], "cost_limits": [[1]]}}, ["cost_limit or cost_limits"]),
+    ({"grid": {"gamma": [0.99, 1.5]}}, ["run gamma=1.5", "gamma must be in (0, 1]", "1.5"]),
+    ({"grid": {"task": ["moving", "flying"]}}, ["run task=flying", "'flying'"]),
+    ({"base": {"eval_episodes": 5}}, ["'eval_episodes'", "value 5", "eval: section"]),
+    ({"grid": [{"seed": [0]}, {"seed": [0]}]}, ["folder name 'seed=0'"]),
+])
+def test_bad_grid_files_name_the_key_and_value(document, needles):
+    with pytest.raises(SweepError) as err:
+        parse_grid(document, source="g.yaml")
+    for needle in needles:
+        assert needle in str(err.value), (needle, str(err.value))
+
+
+def test_cli_reports_a_bad_grid_file(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("base:\n  task: moving\n  learning_rat: 0.1\n")
+    assert main(["sweep", str(bad), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "learning_rat" in err and "0.1" in err and str(bad) in err
+    assert not (tmp_path / "out").exists()
+    tiny = tmp_path / "tiny.yaml"
+    tiny.write_text(TINY_GRID)
+    assert main(["sweep", str(tiny), "--out", str(tmp_path / "o"), "--ray-address", "x:1"]) == 2
+    assert "--backend ray" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------- local sweep
+
+
+@pytest.mark.timeout(600)
+def test_local_sweep_writes_run_folders_and_results(local_sweep, grid_file, capsys):
+    out, lines = local_sweep
+    rows = json.loads((out / "results.json").read_text())
+    assert [r["run"] for r in rows] == NAMES
+    for row in rows:
+        assert row["env_steps"] == 1280 and row["episodes"] == 5
+        assert row["task"] == "moving" and row["cost_limit"] == 0.1
+        assert len(row["episode_returns"]) == len(row["episode_costs"]) == 5
+        assert row["reward_mean"] == pytest.approx(np.mean(row["episode_returns"]), abs=1e-12)
+        assert row["train_seconds"] > 0 and row["deterministic"] is False
+        assert row["eval_seed"] == 1_000_000 + 1000 * 1  # chpo eval's default seed 1
+    # Different seeds and algorithms give different rows (the check below is not vacuous).
+    assert len({json.dumps(without_timing([r])[0], sort_keys=True) for r in rows}) == 4
+    table = (out / "results.md").read_text()
+    assert "4 of 4 runs finished" in table and all(f"| {n} |" in table for n in NAMES)
+    # Progress: a line per finished run with done/total; an ETA while runs remain.
+    finished = [line for line in lines if line.startswith("[")]
+    assert [line.split("]")[0] for line in finished] == ["[1/4", "[2/4", "[3/4", "[4/4"]
+    assert "ETA" in finished[0] and "ETA" not in finished[-1]
+    # An ordinary run folder: chpo eval reproduces its row, and resume accepts it.
+    run = out / NAMES[0]
+    for name in ("config.json", "progress.csv", "checkpoint.pt", "eval.json", "curves.png"):
+        assert (run / name).exists(), name
+    assert json.loads((run / "config.json").read_text())["torch_threads"] == 1
+    again = out / "again.json"
+    assert main(["eval", "--run", str(run), "--episodes", "5", "--stochastic",
+                 "--json", str(again)]) == 0
+    assert json.loads(again.read_text())["episode_returns"] == rows[0]["episode_returns"]
+    capsys.readouterr()
+    # Rerunning the finished sweep starts nothing and leaves the rows as they were.
+    lines2: list[str] = []
+    assert run_sweep(load_grid(grid_file), out, workers=2, log=lines2.append) == []
+    assert lines2 == [f"sweep {out}: 4 runs, 4 finished, 0 to resume, 0 to start"]
+    assert json.loads((out / "results.json").read_text()) == rows
+
+
+def test_a_changed_grid_does_not_reuse_a_folder(local_sweep, tmp_path):
+    out, _ = local_sweep
+    changed = tmp_path / "changed.yaml"
+    changed.write_text(TINY_GRID.replace("update_epochs: 2", "update_epochs: 3"))
+    with pytest.raises(SweepError, match=r"update_epochs: folder 2, grid 3"):
+        run_sweep(load_grid(changed), out, workers=1, log=lambda line: None)
+
+
+# ---------------------------------------------------------------------------- Ray
+
+
+@pytest.mark.timeout(600)
+def test_ray_backend_gives_the_local_rows(local_sweep, grid_file, tmp_path):
+    ray = pytest.importorskip("ray")
+    out, _ = local_sweep
+    lines: list[str] = []
+    assert run_sweep(load_grid(grid_file), tmp_path / "ray", workers=2, backend="ray",
+                     log=lines.append) == []
+    assert not ray.is_initialized()  # the sweep's private instance is gone
+    local = json.loads((out / "results.json").read_text())
+    on_ray = json.loads((tmp_path / "ray" / "results.json").read_text())
+    assert without_timing(on_ray) == without_timing(local)
+    for name in NAMES:
+        assert progress_rows(tmp_path / "ray" / name) == progress_rows(out / name)
+
+
+# ---------------------------------------------------------------------------- SIGKILL
+
+
+def _sweep_processes(marker: str) -> list[int]:
+    """PIDs whose command line mentions ``marker`` (the sweep folder)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit() and int(entry.name) != os.getpid():
+            try:
+                if marker in (entry / "cmdline").read_bytes().decode(errors="replace"):
+                    pids.append(int(entry.name))
+            except OSError:
+                continue
+    return pids
+
+
+@pytest.mark.timeout(600)
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc for leftover workers")
+def test_sigkill_then_rerun_ends_with_the_uninterrupted_rows(local_sweep, grid_file, tmp_path):
+    out, _ = local_sweep
+    killed = tmp_path / "killed"
+    command = [sys.executable, "-m", "chpo_core.cli", "sweep", str(grid_file), "--out",
+               str(killed), "--workers", "2"]
+    proc = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 300
+
+    def state() -> tuple[list[str], list[str]]:
+        finished = [n for n in NAMES if (killed / n / "eval.json").exists()]
+        training = [n for n in NAMES if (killed / n / "progress.csv").exists()
+                    and not (killed / n / "eval.json").exists()]
+        return finished, training
+
+    # Kill after the first run finished while another one trains.
+    while not (state()[0] and state()[1]):
+        assert proc.poll() is None and time.monotonic() < deadline, "the sweep ended first"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    finished, training = state()
+    assert len(finished) < 4 and training
+    # Its workers die with it (nothing keeps writing into the folder).
+    for _ in range(200):
+        if not _sweep_processes(str(killed)):
+            break
+        time.sleep(0.05)
+    assert _sweep_processes(str(killed)) == []
+    # The rerun resumes the interrupted runs and ends with the uninterrupted rows.
+    lines: list[str] = []
+    assert run_sweep(load_grid(grid_file), killed, workers=2, log=lines.append) == []
+    assert f"{len(finished)} finished" in lines[0]
+    rows = json.loads((killed / "results.json").read_text())
+    assert without_timing(rows) == without_timing(json.loads((out / "results.json").read_text()))
+    for name in NAMES:
+        kept = progress_rows(killed / name)
+        assert [int(r["epoch"]) for r in kept] == list(range(1, TINY_EPOCHS + 1))
+        assert kept == progress_rows(out / name)
+
+
+def test_resume_refuses_a_progress_log_with_a_gap(tmp_path):
+    config = TrainConfig(task="moving", num_envs=2, rollout_steps=16, update_epochs=1,
+                         torch_threads=1, checkpoint_every=2, total_steps=128)
+    train(config, tmp_path, progress=False, max_epochs=2, evaluate_at_end=False,
+          tensorboard=False)
+    lines = (tmp_path / "progress.csv").read_text().splitlines()
+    (tmp_path / "progress.csv").write_text("\n".join([lines[0], lines[2]]) + "\n")  # epoch 1 lost
+    with pytest.raises(ValueError, match=r"checkpoint is at epoch 2 .* epochs up to it are 2"):
+        train(None, tmp_path, resume=True, progress=False, tensorboard=False)
+
+
+# ---------------------------------------------------------------------------- the report
+
+
+def _report_module():
+    spec = importlib.util.spec_from_file_location("table1_report",
+                                                  ROOT / "benchmarks" / "table1_report.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_table1_report_from_the_tiny_sweep(local_sweep, tmp_path):
+    out, _ = local_sweep
+    written = _report_module().report(out, tmp_path)
+    names = {p.name for p in written}
+    assert {"table1.md", "table1.json", "curves_moving.png", "chpo_vs_hpo.png",
+            "ca_study.png"} <= names
+    for path in written:
+        if path.suffix == ".png":
+            assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
+    rows = json.loads((out / "results.json").read_text())
+    table = (tmp_path / "table1.md").read_text()
+    assert "| task | limit | CHPO | HPO | CHPO C/A |" in table
+    line = next(t for t in table.splitlines() if t.startswith("| moving | 0.1 |"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    # Each cell pools the 2 seeds' 10 episodes; recomputed here from results.json.
+    limit = 0.1
+    pooled = {}
+    for col, algo in ((2, "chpo"), (3, "hpo")):
+        returns = np.concatenate([r["episode_returns"] for r in rows if r["algo"] == algo])
+        costs = np.concatenate([r["episode_costs"] for r in rows if r["algo"] == algo])
+        pooled[algo] = (returns.mean(), costs.mean())
+        assert f"{returns.mean():.2f} ± {returns.std():.2f}" in cells[col]
+        assert f"{costs.mean():.2f} ± {costs.std():.2f}" in cells[col]
+        assert cells[col].endswith("✓") == (costs.mean() <= limit)
+    within = {a: r for a, (r, c) in pooled.items() if c <= limit}
+    assert within, "the tiny grid should leave one method within the limit"
+    best = max(within, key=within.__getitem__)
+    assert cells[{"chpo": 2, "hpo": 3}[best]].startswith("**")
+    assert sum(c.startswith("**") for c in cells[2:4]) == 1
+    ca = np.mean([r["ca_ratio"] for r in rows if r["algo"] == "chpo"])
+    assert cells[4] == f"{ca:.2f}" and 0 < ca < 1  # CHPO made cost updates
+    assert json.loads((tmp_path / "table1.json").read_text()) == rows
