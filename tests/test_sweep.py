@@ -108,6 +108,21 @@ def test_grid_expands_every_combination_in_file_order():
     assert sweep.runs[0].env_steps == 3200
 
 
+def test_table1_grid_is_the_papers_protocol():
+    sweep = load_grid(ROOT / "benchmarks" / "table1.yaml")
+    cells = {(r.config.task, r.config.cost_limits, r.config.algo) for r in sweep.runs
+             if r.config.algo != "hpo"}
+    assert cells == {(t, (c,), a) for t in ("moving", "sliding", "hardmove", "parking")
+                     for c in (1.0, 1.5, 2.0)
+                     for a in ("chpo", "hppo-lag", "paddpg-lag", "pdqn-rco")}
+    assert len(sweep.runs) == 144 + 12  # 3 seeds per cell, plus HPO once per task and seed
+    assert {r.config.seed for r in sweep.runs} == {0, 1, 2}
+    assert all(r.config.total_steps is None for r in sweep.runs)  # per-task default budgets
+    assert sweep.eval.episodes == 40 and not sweep.eval.stochastic
+    assert sweep.eval.seed not in {0, 1, 2}
+    assert len(load_grid(ROOT / "benchmarks" / "ca_study.yaml").runs) == 48
+
+
 def test_run_names_are_readable_and_exact():
     assert run_name({}) == "run"
     assert run_name({"cost_limits": (1.0, 0.5), "normalize_obs": False, "lr": 3e-05,
@@ -201,6 +216,25 @@ def test_a_changed_grid_does_not_reuse_a_folder(local_sweep, tmp_path):
     changed.write_text(TINY_GRID.replace("update_epochs: 2", "update_epochs: 3"))
     with pytest.raises(SweepError, match=r"update_epochs: folder 2, grid 3"):
         run_sweep(load_grid(changed), out, workers=1, log=lambda line: None)
+
+
+def test_a_failed_run_is_reported_and_the_others_go_on(tmp_path):
+    import fcntl
+
+    sweep = parse_grid({"base": {"task": "moving", "total_steps": 320, "num_envs": 4,
+                                 "rollout_steps": 40, "update_epochs": 1},
+                        "grid": {"seed": [0, 1]}, "eval": {"episodes": 2}})
+    busy = tmp_path / "seed=0"
+    busy.mkdir()
+    lines: list[str] = []
+    with open(busy / ".lock", "w") as held:  # another process trains this run
+        fcntl.flock(held, fcntl.LOCK_EX)
+        failed = run_sweep(sweep, tmp_path, workers=2, log=lines.append)
+    assert [spec.name for spec in failed] == ["seed=0"]
+    assert any(line.startswith("[failed] seed=0: exit code 1") for line in lines)
+    assert "is in use by another process" in (busy / "train.log").read_text()
+    assert [r["run"] for r in json.loads((tmp_path / "results.json").read_text())] == ["seed=1"]
+    assert lines[-1].endswith(f"1 of 2 runs finished, 1 failed; {tmp_path / 'results.md'}")
 
 
 # ---------------------------------------------------------------------------- Ray

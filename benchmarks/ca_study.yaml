@@ -1,0 +1,21 @@
+# The C/A-ratio study (the paper's Figs. 7 and 8) as one sweep; docs/sweeps.md, "C/A ratios".
+#
+#   chpo sweep benchmarks/ca_study.yaml --out runs/ca_study --workers 2
+#   .venv/bin/python benchmarks/table1_report.py runs/ca_study   # ca_study.png
+#
+# CHPO takes a reward update only while every cost estimate is <= limit + switch_margin, so
+# a negative margin moves the switching threshold below the limit and raises the share of
+# cost updates (the C/A ratio). At limit 1 the margins below put the threshold at 0.25, 0.5,
+# 0.75 and 1; the ratio each one realises depends on the task and is what the figure's x axis
+# shows (the final switch/ca_ratio of progress.csv). Not run yet: if two margins realise
+# about the same ratio on a task, add a margin between the neighbouring ones.
+base:
+  algo: chpo
+  cost_limit: 1
+grid:
+  task: [moving, sliding, hardmove, parking]
+  switch_margin: [-0.75, -0.5, -0.25, 0]
+  seed: [0, 1, 2]
+eval:
+  episodes: 40
+  seed: 3
