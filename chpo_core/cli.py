@@ -123,6 +123,9 @@ def _sweep(args: argparse.Namespace) -> int:
     except SweepError as err:
         print(f"chpo sweep: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("chpo sweep: interrupted; the same command continues the sweep", file=sys.stderr)
+        return 130
     return 1 if failed else 0
 
 

@@ -513,7 +513,9 @@ class LocalBackend:
         with open(run_dir / "train.log", "ab") as log:
             return subprocess.Popen(
                 [sys.executable, "-m", "chpo_core.sweep", "--worker", json.dumps(payload)],
-                stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, env=env)
+                stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, env=env,
+                # Ctrl-C reaches the sweep only, which then stops its workers itself.
+                start_new_session=True)
 
     def wait(self, handles: list[Any], timeout: float) -> list[tuple[Any, str | None]]:
         deadline = time.monotonic() + timeout
