@@ -24,6 +24,9 @@ ALGOS = ("chpo", "hpo", "hppo-lag", "paddpg-lag", "pdqn-rco")
 LAGRANGIAN_ALGOS = ("hppo-lag", "paddpg-lag", "pdqn-rco")
 """Algorithms with a Lagrange multiplier (:mod:`chpo_core.lagrange`)."""
 
+COST_ADVANTAGES = ("normalize", "center")
+"""Choices of ``TrainConfig.cost_advantage``."""
+
 ROLLOUT_ACTORS = ("torch", "numpy")
 """Choices of ``TrainConfig.rollout_actor``."""
 
@@ -211,6 +214,26 @@ class TrainConfig:
     """Option (not in the paper; off = Eq. 13): a cost update also follows the reward
     surrogate's gradient with its component that conflicts with the cost gradient removed
     (PCGrad-style projection), so it lowers cost without discarding reward progress."""
+    cost_advantage: str = "normalize"
+    """How a cost update (Eq. 13) scales its advantage: 'normalize' (per minibatch, like the
+    reward advantage; DI-engine) or 'center' (minus its rollout mean, not rescaled, as
+    OmniSafe and safety-starter-agents treat cost advantages: a sparse cost signal is not
+    blown up to a full-size step)."""
+    switch_margin_initial: float | None = None
+    """Tolerance schedule: eta starts at this value and moves linearly to switch_margin over
+    the first switch_margin_anneal of the budget (None: eta = switch_margin throughout), so
+    that the policy learns the task before the limit is enforced in full."""
+    switch_margin_anneal: float = 0.5
+    """Fraction of total_steps over which eta goes from switch_margin_initial to
+    switch_margin."""
+    switch_hysteresis: float = 0.0
+    """After a cost update, keep taking cost updates until every estimate is <= limit +
+    switch_margin - this (0: the paper's single threshold)."""
+    cost_update_epochs: int | None = None
+    """Passes over the rollout in a cost update (None: update_epochs)."""
+    cost_target_kl: float | None = None
+    """Stop a cost update's passes once a minibatch's approximate KL (discrete + continuous)
+    exceeds 1.5x this (None: no early stop; safety-starter-agents: 0.01)."""
     cost_min_episodes: int = 10
     """Fewest episodes of the current epoch for the cost estimate; else a window is used."""
     cost_window: int = 20
@@ -400,6 +423,7 @@ class TrainConfig:
         if self.speed_limit is not None and self.task not in ("moving", "sliding"):
             raise ValueError(f"speed_limit applies to moving and sliding only, got task "
                              f"{self.task!r}")
+        self._check_switch_options()
         # The task's own checks (num_zones, cost_mode, zone_layout, num_actuators) now,
         # not when training starts.
         from chpo_core.tasks import make_task
@@ -414,6 +438,27 @@ class TrainConfig:
                              f"got {self.minibatch_size}")
         if self.total_steps is not None and self.total_steps < 1:
             raise ValueError(f"total_steps must be >= 1, got {self.total_steps}")
+
+    def _check_switch_options(self) -> None:
+        """CHPO's switch and cost-step options."""
+        if self.cost_advantage not in COST_ADVANTAGES:
+            raise ValueError(f"cost_advantage must be one of {COST_ADVANTAGES}, got "
+                             f"{self.cost_advantage!r}")
+        if not (self.switch_hysteresis >= 0 and math.isfinite(self.switch_hysteresis)):
+            raise ValueError(f"switch_hysteresis must be finite and >= 0, got "
+                             f"{self.switch_hysteresis}")
+        if self.switch_margin_initial is not None and not math.isfinite(
+                self.switch_margin_initial):
+            raise ValueError(f"switch_margin_initial must be finite, got "
+                             f"{self.switch_margin_initial}")
+        if not 0 < self.switch_margin_anneal <= 1:
+            raise ValueError(f"switch_margin_anneal must be in (0, 1], got "
+                             f"{self.switch_margin_anneal}")
+        if self.cost_update_epochs is not None and self.cost_update_epochs < 1:
+            raise ValueError(f"cost_update_epochs must be >= 1, got {self.cost_update_epochs}")
+        if self.cost_target_kl is not None and not (self.cost_target_kl > 0
+                                                    and math.isfinite(self.cost_target_kl)):
+            raise ValueError(f"cost_target_kl must be finite and > 0, got {self.cost_target_kl}")
 
     def resolved(self) -> TrainConfig:
         """This config with ``None`` fields replaced by the task's defaults."""

@@ -123,6 +123,7 @@ class CHPO:
         self.global_step = 0
         self.epoch = 0
         self.cost_updates = 0
+        self.last_cost_update = False  # for switch_hysteresis
         self.recent_returns: deque[float] = deque(maxlen=100)
         self.recent_costs: deque[list[float]] = deque(maxlen=100)
 
@@ -205,9 +206,22 @@ class CHPO:
 
     # -- 3. the switch ---------------------------------------------------------------------------
     def choose_branch(self, mean_cost: np.ndarray) -> Branch:
-        if self.config.algo == "hpo":
+        cfg = self.config
+        if cfg.algo == "hpo":
             return Branch(False, -1)
-        return choose_branch(mean_cost, self.cost_limits, self.config.switch_margin)
+        margin = self.switch_margin()
+        if self.last_cost_update:  # hysteresis: leave the cost branch only clearly inside
+            margin -= cfg.switch_hysteresis
+        return choose_branch(mean_cost, self.cost_limits, margin)
+
+    def switch_margin(self) -> float:
+        """eta of this epoch: ``switch_margin``, or its annealed schedule."""
+        cfg = self.config
+        if cfg.switch_margin_initial is None:
+            return cfg.switch_margin
+        assert cfg.total_steps is not None
+        done = min(1.0, self.global_step / (cfg.switch_margin_anneal * cfg.total_steps))
+        return cfg.switch_margin_initial + done * (cfg.switch_margin - cfg.switch_margin_initial)
 
     def branch_name(self, branch: Branch) -> str:
         """The ``switch/branch`` column."""
@@ -217,8 +231,11 @@ class CHPO:
     def policy_advantage(self, batch: RolloutBatch, branch: Branch) -> torch.Tensor:
         """The advantage both clipped surrogates maximise (before minibatch normalisation)."""
         if branch.cost_update:  # Eq. 13: minimise the cost surrogate = maximise with -A_c
-            return torch.as_tensor(-batch.advantages_costs[:, branch.cost_index],
-                                   dtype=torch.float32)
+            adv = torch.as_tensor(-batch.advantages_costs[:, branch.cost_index],
+                                  dtype=torch.float32)
+            if self.config.cost_advantage == "center":
+                adv = adv - adv.mean()
+            return adv
         return torch.as_tensor(batch.advantages_reward, dtype=torch.float32)  # Eq. 12
 
     def update(self, batch: RolloutBatch, branch: Branch) -> dict[str, float]:
@@ -240,13 +257,24 @@ class CHPO:
         sums: dict[str, float] = {}
         count = 0
         actor_extra = {CONTINUOUS_ACTOR: [self.model.log_std]}
-        for _ in range(cfg.update_epochs):
+        # A cost update may take fewer passes and stop early on KL (both off by default).
+        passes = cfg.update_epochs
+        target_kl = None
+        scale_minibatch = cfg.normalize_advantages
+        if branch.cost_update:
+            passes = cfg.cost_update_epochs or passes
+            target_kl = cfg.cost_target_kl
+            scale_minibatch = scale_minibatch and cfg.cost_advantage == "normalize"
+        stopped = False
+        for _ in range(passes):
+            if stopped:
+                break
             order = torch.as_tensor(self.shuffle_rng.permutation(size))
             for start in range(0, size, mb):
                 idx = order[start:start + mb]
                 dist, v_r, v_c = self.model(obs[idx])
                 log_d, log_c = dist.log_prob(k[idx], p[idx])
-                a = normalize(adv[idx]) if cfg.normalize_advantages else adv[idx]
+                a = normalize(adv[idx]) if scale_minibatch else adv[idx]
                 if reward_weight:  # the documented option; the paper's Eq. 13 has none
                     a = a + reward_weight * (normalize(adv_reward[idx])
                                              if cfg.normalize_advantages else adv_reward[idx])
@@ -285,6 +313,11 @@ class CHPO:
                 for key, value in values.items():
                     sums[key] = sums.get(key, 0.0) + value
                 count += 1
+                if target_kl is not None and (values["losses/approx_kl_discrete"]
+                                              + values["losses/approx_kl_continuous"]
+                                              > 1.5 * target_kl):
+                    stopped = True
+                    break
         return {key: value / count for key, value in sums.items()}
 
     def _backward_with_projection(self, loss: torch.Tensor, reward_loss: torch.Tensor) -> None:
@@ -338,6 +371,7 @@ class CHPO:
         updated = time.perf_counter()
         self.epoch += 1
         self.cost_updates += int(branch.cost_update)
+        self.last_cost_update = branch.cost_update
         row: dict[str, Any] = {
             "epoch": self.epoch,
             "global_step": self.global_step,
@@ -394,7 +428,8 @@ class CHPO:
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "counters": {"global_step": self.global_step, "epoch": self.epoch,
-                         "cost_updates": self.cost_updates},
+                         "cost_updates": self.cost_updates,
+                         "last_cost_update": self.last_cost_update},
             "env": env_state_dict(self.env, self.obs),
             "rng": {"sample": self.sample_generator.get_state(),
                     "numpy_sample": self.numpy_sample_rng.bit_generator.state,
@@ -412,6 +447,7 @@ class CHPO:
         self.global_step = counters["global_step"]
         self.epoch = counters["epoch"]
         self.cost_updates = counters["cost_updates"]
+        self.last_cost_update = bool(counters.get("last_cost_update", False))
         self.obs = load_env_state(self.env, state["env"])
         self.sample_generator.set_state(state["rng"]["sample"])
         self.shuffle_rng.bit_generator.state = state["rng"]["shuffle"]

@@ -1,0 +1,139 @@
+"""CHPO's switch and cost-step options (cost_advantage, switch_hysteresis,
+cost_update_epochs, cost_target_kl): each changes what it says and nothing else."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from chpo_core.algos.chpo import CHPO
+from chpo_core.config import TrainConfig
+from chpo_core.constraint import Branch
+
+COST = Branch(True, 0)
+REWARD = Branch(False, -1)
+
+
+def tiny(**overrides) -> TrainConfig:
+    kwargs = {"task": "moving", "num_envs": 2, "rollout_steps": 32, "update_epochs": 3,
+              "minibatch_size": 16, "torch_threads": 1}
+    kwargs.update(overrides)
+    return TrainConfig(**kwargs)
+
+
+def collect(algo: CHPO):
+    algo.start_rollout()
+    batch, _ = algo.collect_rollout()
+    # A cost signal with spread, so that scaling choices are visible.
+    spread = np.linspace(-2.0, 3.0, len(batch.obs))
+    return batch._replace(advantages_costs=spread[:, None] + batch.advantages_reward[:, None])
+
+
+def count_steps(algo: CHPO, batch, branch: Branch) -> int:
+    steps = 0
+    original = algo.optimizer.step
+
+    def counted(*args, **kwargs):
+        nonlocal steps
+        steps += 1
+        return original(*args, **kwargs)
+
+    algo.optimizer.step = counted  # type: ignore[method-assign]
+    algo.update(batch, branch)
+    return steps
+
+
+def test_center_keeps_the_cost_advantage_scale_and_removes_its_mean():
+    algo = CHPO(tiny(cost_advantage="center"))
+    batch = collect(algo)
+    adv = algo.policy_advantage(batch, COST).double().numpy()
+    raw = -batch.advantages_costs[:, 0]
+    assert abs(adv.mean()) < 1e-6
+    # centred, not rescaled: the same spread as the raw advantage (float32 rounding only)
+    np.testing.assert_allclose(adv, raw - raw.mean(), rtol=0, atol=1e-5)
+    assert adv.std() == pytest.approx(raw.std(), rel=1e-5)
+    # the reward advantage is untouched by the option
+    reward = algo.policy_advantage(batch, REWARD).numpy()
+    np.testing.assert_array_equal(reward, batch.advantages_reward.astype(np.float32))
+
+
+def test_center_and_normalize_give_different_cost_steps_but_equal_reward_steps():
+    states = {}
+    for mode in ("normalize", "center"):
+        for branch in (COST, REWARD):
+            algo = CHPO(tiny(cost_advantage=mode))
+            algo.update(collect(algo), branch)
+            states[mode, branch.cost_update] = [p.detach().clone() for p in algo.model.parameters()]
+    assert all(torch.equal(a, b) for a, b in zip(states["normalize", False],
+                                                 states["center", False], strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(states["normalize", True],
+                                                     states["center", True], strict=True))
+
+
+def test_cost_update_epochs_sets_the_passes_of_cost_updates_only():
+    algo = CHPO(tiny(cost_update_epochs=1))
+    batch = collect(algo)
+    minibatches = len(batch.obs) // 16
+    assert count_steps(algo, batch, COST) == 1 * minibatches
+    assert count_steps(algo, batch, REWARD) == 3 * minibatches
+
+
+def test_cost_target_kl_stops_cost_updates_early():
+    algo = CHPO(tiny(cost_target_kl=1e-12))
+    batch = collect(algo)
+    minibatches = len(batch.obs) // 16
+    # The first step moves the policy, so the second minibatch's KL exceeds any tiny target.
+    assert count_steps(algo, batch, COST) < 3 * minibatches
+    assert count_steps(algo, batch, REWARD) == 3 * minibatches  # reward updates never stop
+
+
+@pytest.mark.parametrize(("previous_cost", "estimate", "expected_cost"), [
+    (False, 0.95, False), (False, 1.05, True),   # from the reward branch: the plain limit
+    (True, 0.95, True), (True, 0.75, False),     # from the cost branch: limit - hysteresis
+    (True, 1.05, True),
+])
+def test_hysteresis_leaves_the_cost_branch_only_below_limit_minus_h(previous_cost, estimate,
+                                                                     expected_cost):
+    algo = CHPO(tiny(switch_hysteresis=0.2, cost_limits=(1.0,)))
+    algo.last_cost_update = previous_cost
+    assert algo.choose_branch(np.array([estimate])).cost_update is expected_cost
+
+
+def test_hysteresis_state_survives_a_checkpoint():
+    cfg = tiny(switch_hysteresis=0.2, cost_limits=(0.0,), num_envs=4, rollout_steps=64,
+               minibatch_size=64, update_epochs=1)
+    algo = CHPO(cfg)
+    for _ in range(3):
+        algo.train_epoch()
+    state = algo.state_dict()
+    restored = CHPO(cfg)
+    restored.load_state_dict(state)
+    assert restored.last_cost_update == algo.last_cost_update
+    assert [restored.train_epoch()["switch/branch"] for _ in range(2)] == [
+        algo.train_epoch()["switch/branch"] for _ in range(2)]
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    ("cost_advantage", "rescale"), ("switch_hysteresis", -0.1),
+    ("switch_hysteresis", float("inf")), ("cost_update_epochs", 0),
+    ("cost_target_kl", 0.0), ("cost_target_kl", float("nan")),
+])
+def test_switch_options_are_validated(field, value):
+    with pytest.raises(ValueError, match=field):
+        tiny(**{field: value})
+
+
+def test_the_tolerance_anneals_linearly_to_switch_margin():
+    algo = CHPO(tiny(switch_margin_initial=3.0, switch_margin=0.5, switch_margin_anneal=0.5,
+                     total_steps=6400))
+    expected = {0: 3.0, 1600: 1.75, 3200: 0.5, 6400: 0.5}
+    for step, eta in expected.items():
+        algo.global_step = step
+        assert algo.switch_margin() == pytest.approx(eta)
+    algo.global_step = 1600  # estimate 2 <= limit 1 + eta 1.75: a reward update
+    assert not algo.choose_branch(np.array([2.0])).cost_update
+    algo.global_step = 3200
+    assert algo.choose_branch(np.array([2.0])).cost_update
+    plain = CHPO(tiny(switch_margin=0.5, total_steps=6400))
+    assert plain.switch_margin() == 0.5
