@@ -47,70 +47,15 @@ TASK_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
-    # DI-engine's gym_hybrid Moving configs (dizoo/gym_hybrid/config), where each algorithm has
-    # its own: hybrid DDPG collects 64 steps per 5 updates of batch 32 with Adam 1e-3 for actor
-    # and critic, target_theta 0.005, a 50k replay and epsilon decayed over 1e4 env steps;
-    # P-DQN collects 3200 steps per 500 updates of batch 320 with Adam 3e-4 for both networks,
-    # target_theta 0.001, a 1M replay, epsilon decayed over 1e5 env steps (DI-engine's decay
-    # is exponential, ours linear). Measured here (benchmarks/baseline_results.sh): with the
-    # previous shared settings (0.25 updates/step of batch 128, actor 1e-4, critic 1e-3,
-    # tau 0.005) both critics diverged (PDQN-Rco's greedy Q(s0) 12 on HardMove where no return
-    # exceeds ~2.4), neither learned Moving in 150k steps. Not DI-engine's: PDQN-Rco's batch
-    # 128 (MP-DQN's; 320 costs ~2x per update here) and its linear epsilon over 5e4 steps;
-    # the critic fixes pdqn_multipass, pdqn_double_q and paddpg_twin_critic (TrainConfig).
-    # Not DI-engine's either, measured on Moving (seed 0, 40 held-out episodes, eval seeds 0
-    # / 1; benchmarks/baseline_results.sh):
-    # * n_step 3 for both (Rainbow's n; DI-engine's nstep option, 1 in its gym_hybrid
-    #   configs): Moving's success needs the +1 of stopping in the target propagated back
-    #   through the ~20 brakes and the approach before them; one-step targets moved it one
-    #   step per target-network time constant. PADDPG-Lag at 400k: reward 1.04 / 1.21,
-    #   success 0.68 / 0.75 with n_step 3; -0.22 / -0.38, 0.17 / 0.10 with 1.
-    # * PDQN-Rco keeps DI-engine's tau 0.001. Tried 0.005 (its hybrid DDPG's, TD3's), on
-    #   the argument that a 1000-update time constant leaves only ~40 target refreshes in
-    #   this budget: at 240k with n_step 3 it made no measurable difference (-0.25 / -0.54,
-    #   cost 0.53 / 0.72, against -0.40 / -0.51, cost 0.53 / 0.50 with 0.001), and with
-    #   one-step targets it made the critic over-estimate (mean Q 1.3-1.5 where the returns
-    #   are about -0.7; -0.77 / -0.70). n_step 3 is what helped: the previous defaults (n_step
-    #   1, tau 0.001) gave -0.85 / -0.77 at cost 1.55 / 1.45.
-    # * mc_beta 0 (no Monte-Carlo mixing): MP-DQN's beta 0.2 made both critics pessimistic
-    #   (the epsilon-greedy behaviour's returns): PDQN-Rco at 240k -0.95, success 0.03, its
-    #   greedy policy braking 66% of its steps and never reaching the target; PADDPG-Lag's
-    #   training return stayed at -1.0 to 120k steps (-0.5 without), stopped there.
-    # * Kept for PDQN-Rco, measured no better at 240k (eval seeds 0 / 1): MP-DQN's learning
-    #   rates (Q 1e-3, parameters 1e-4): -0.42 / -0.48, cost 1.08 / 0.88; a 50k replay
-    #   (DI-engine's hybrid DDPG): -0.82 / -0.77.
-    # * PDQN-Rco's Moving budget is 960k steps (ALGO_TASK_DEFAULTS): its learning takes off
-    #   between ~550k and 700k steps (training success 0.15 at 480k, 0.6 at 675k, 1.0 at
-    #   960k). At 480k its greedy policy accelerated to ~7.4 on the way to the target and
-    #   could not stop (braking from there takes ~1.4); the gap between the best and
-    #   second-best Q(s, k, x(s)) had median 0.011 against a TD RMSE of 0.063. Moving, limit
-    #   1, 40 held-out episodes, eval seeds 0 / 1 (chpo train --task moving --algo pdqn-rco
-    #   --cost-limit 1.0 --seed S --torch-threads 1 [--total-steps N]
-    #   [--pdqn-advantage-alpha 0.9], then chpo eval --seed 0 and 1); lambda 0 throughout:
-    #     training seed 0, 480k: plain -0.19 / -0.24, success 0.125 / 0.125 (12.0 min);
-    #                             alpha 0.9 0.54 / 0.70, success 0.42 / 0.53 (15.6 min)
-    #     training seed 1, 480k: plain -0.05 / -0.16, success 0.20 / 0.15;
-    #                             alpha 0.9 0.24 / 0.57, success 0.30 / 0.42
-    #     training seed 0, 960k: plain 1.68 / 1.68, success 0.95 / 0.93, cost 0.15 / 0.13
-    #                             (the 480k run continued with chpo train --resume, 23.8 min
-    #                             in all; README "Baselines" has the uninterrupted run);
-    #                             alpha 0.9 1.84 / 1.75, success 1.00 / 0.95 (31.4 min)
-    #   Advantage learning (pdqn_advantage_alpha, Bellemare et al. 2016) widens the action
-    #   gap (median 0.074, speed at target entry 2.8) and brings the take-off forward, but at
-    #   960k the plain P-DQN of Xiong et al. learns to stop too (its gap still at median
-    #   0.018) and alpha 0.9 adds +0.16 / +0.06, within the noise, for ~30 % more update
-    #   time. So the default stays the published method; alpha is an option.
-    # * Tried for PDQN-Rco at 240k (seed 0, plain target; eval seeds 0 / 1): n_step 10 made
-    #   the critic pessimistic (mean Q -0.44; the 1M replay keeps the near-random behaviour
-    #   of the first 50k steps, whose 10-step returns enter the targets) and the greedy policy
-    #   timid (replay median speed 0.9, target reached in 6% of episodes): -1.14 / -1.07,
-    #   success 0.03 / 0; MP-DQN's epsilon_end 0.01: -0.70 / -0.59, success 0.05 / 0.05.
-    # * greedy_fraction 0.25: a quarter of the envs act greedily so that the multiplier
-    #   follows the learned policy's cost (PDQN-Rco's greedy cost was 1.45-1.55 while its
-    #   exploring cost, ~0.8, kept lambda at 0); 4 of 16 envs give ~5 greedy episodes per
-    #   epoch (the estimate then averages the last 20, constraint.py). At limit 1 both stay
-    #   under it (lambda 0); PDQN-Rco at limit 0.1, 240k (with tau 0.005): lambda 0 -> 0.47,
-    #   held-out cost 0.23 / 0.15.
+    # Why each choice: docs/hyperparameters.md, "Off-policy baselines" (measurements there).
+    # * Replay, batch, update ratio, learning rates, tau, epsilon: DI-engine's gym_hybrid Moving
+    #   configs, per algorithm ("Where the defaults come from"); PDQN-Rco's batch 128 (MP-DQN's)
+    #   and linear epsilon over 5e4 steps are ours (320 costs ~2x per update here).
+    # * n_step 3: Moving's success must travel back through ~20 brakes ("n-step targets").
+    # * PDQN-Rco's tau 0.001: 0.005 measured no better ("Target-network rate").
+    # * mc_beta 0: MP-DQN's 0.2 made both critics pessimistic ("No Monte-Carlo mixing").
+    # * greedy_fraction 0.25: the multiplier follows the greedy policy's cost, the one RCPO
+    #   constrains ("Greedy envs drive the multiplier").
     "paddpg-lag": {"replay_size": 50_000, "replay_batch_size": 32, "updates_per_step": 5 / 64,
                    "actor_lr": 1e-3, "critic_lr": 1e-3, "tau": 0.005, "epsilon_steps": 10_000,
                    "mc_beta": 0.0, "n_step": 3, "greedy_fraction": 0.25},
@@ -122,15 +67,10 @@ OFFPOLICY_DEFAULTS: dict[str, dict[str, Any]] = {
 """The off-policy baselines' own hyperparameters (the config's ``None`` fields), by algorithm."""
 
 ALGO_TASK_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {
-    # Off-policy budgets: chosen to finish in at most ~15 minutes alone with one torch thread
-    # on this 2-core machine (benchmarks/baseline_results.sh), except PDQN-Rco on Moving,
-    # whose learning takes off only after ~550k steps (OFFPOLICY_DEFAULTS' comment): 960k
-    # steps, ~24 min with one other training on the machine. Moving: PADDPG-Lag 800k steps
-    # (62k updates, 9.3 min; its training success was still rising at 400k: 0.57; held-out
-    # 1.19 / 1.45 at 800k against 1.04 / 1.21 at 400k, that one without greedy envs),
-    # PDQN-Rco 960k (150k three-pass updates; 1.68 / 1.68 against -0.19 / -0.24 at 480k).
-    # They collect with 16 envs x 200 steps per epoch on every task (an epoch is only
-    # their logging period and the multiplier's update period).
+    # Off-policy budgets: at most ~15 min alone with one torch thread on a 2-core machine,
+    # except PDQN-Rco on Moving (960k), whose learning takes off only after ~550k steps;
+    # 16 envs x 200 steps per epoch (only the logging and multiplier period). Measurements:
+    # docs/hyperparameters.md, "Budgets".
     **{(algo, task): {**OFFPOLICY_DEFAULTS[algo], "total_steps": steps, "num_envs": 16,
                       "rollout_steps": 200}
        for algo, moving_steps in (("paddpg-lag", 800_000), ("pdqn-rco", 960_000))
