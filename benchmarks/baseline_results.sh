@@ -2,7 +2,7 @@
 # The off-policy baselines on Moving (cost limit 1, seed 0, default budgets and per-algorithm
 # hyperparameters from chpo_core.config.OFFPOLICY_DEFAULTS / ALGO_TASK_DEFAULTS), one torch
 # thread each, then the held-out evaluations (40 episodes; eval seed 0 is the run's own
-# eval.json, the README's table; eval seed 1 in heldout.json). Run from the repository root,
+# eval.json, the table in docs/results.md; eval seed 1 in heldout.json). Run from the repository root,
 # one training at a time:
 #   bash benchmarks/baseline_results.sh
 #
@@ -16,10 +16,11 @@
 # (PDQN-Rco at its previous 480k budget: -0.190 +- 0.782 / -0.244 +- 0.790, success 0.125.)
 # Before n-step targets and the greedy envs (commit 67054e5): PADDPG-Lag
 # -0.22 / -0.38 (eval seeds 0 / 1) at 400k, PDQN-Rco -0.85 / -0.77 at cost 1.55 / 1.45 at
-# 240k. The measurements behind each default are in chpo_core/config.py (OFFPOLICY_DEFAULTS).
+# 240k. The measurements behind each default are in docs/hyperparameters.md.
 # A binding limit (PDQN-Rco, --cost-limit 0.1 --total-steps 240000 --tau 0.005): lambda rises
 # from 0 to 0.47, held-out cost 0.23 / 0.15, reward -0.82 / -0.60.
-# With EXTRA=1 also PADDPG-Lag's second training seed and its binding limit (session 4):
+# With EXTRA=1 also PADDPG-Lag's second training seed and its binding limit (measured
+# 2026-12-13, commit c791e04):
 #   paddpg-lag seed 1, limit 1:   0.931 +- 1.061 at 0.100, success 0.68 (eval seed 0),
 #                                 0.957 +- 1.034 at 0.100, success 0.62 (eval seed 1); 11.0 min
 #   paddpg-lag seed 0, limit 0.1: -0.818 +- 0.752 at 0.075 / -0.821 +- 0.545 at 0.075,

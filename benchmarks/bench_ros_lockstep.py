@@ -1,5 +1,5 @@
 """Lockstep throughput and action round-trip latency through the ROS nodes, against a bare
-rclpy ping-pong of the same messages measured in the same run (issue 5, "Must show").
+rclpy ping-pong of the same messages measured in the same run (docs/ros_performance.md).
 
 * **ping-pong**: two processes, one publishes an ``Observation`` of Moving's size (18 floats,
   1 cost), the other answers each with a ``HybridAction`` (2 params) at once; the first
@@ -21,10 +21,11 @@ rclpy ping-pong of the same messages measured in the same run (issue 5, "Must sh
   step included) every ``window`` seconds; the last full window is reported: env steps/s
   (summed over the envs), p50 / p99 of the round trip, the p99 of step 0's round trip and of
   the step period, and the loop's cost per step (1 / steps/s per env) over the ping-pong's
-  mean round trip. (Before session 6 the sims measured the round trip from the arrival of
+  mean round trip. (Before commit acdcede the sims measured the round trip from the arrival of
   the previous action, so it held the sim's env step: that was the step period.)
 
-Goals (issue 5): >= 1500 steps/s for one env, p99 <= 1 ms, cost per step <= 2x ping-pong.
+The project's lockstep goals: >= 1500 steps/s for one env, p99 <= 1 ms, cost per step <= 2x
+ping-pong.
 
     .venv/bin/python benchmarks/bench_ros_lockstep.py [--window 10] [--envs 1 4]
         [--executor events|single] [--bag] [--out benchmarks/results]
@@ -364,7 +365,7 @@ def graph_run_retried(num_envs: int, window: float, executor: str, bag: bool,
                       env: dict[str, str], composed: bool = False, rollout_actor: str = "torch",
                       attempts: int = 3) -> dict[str, Any]:
     """:func:`graph_run`, again when no sim logged two statistics lines (under heavy load
-    the EventsExecutor timers of a sim were seen to stop firing: docs/ros.md)."""
+    the EventsExecutor timers of a sim were seen to stop firing: docs/ros_performance.md)."""
     for attempt in range(1, attempts + 1):
         try:
             result = graph_run(num_envs, window, executor, bag, env, composed, rollout_actor)
@@ -385,7 +386,7 @@ Row = tuple[str, float, float, float, float, float, float]
 def table_rows(results: dict[str, Any]) -> list[Row]:
     """``(label, steps or round trips per s, round trip p50 ms, p99 ms, step 0's round trip
     p99 ms, step period p99 ms, cost per step / ping-pong)`` of every row of one run (nan:
-    not measured; a ping-pong has no episodes, and runs before session 6 no periods)."""
+    not measured; a ping-pong has no episodes, and runs before commit acdcede no periods)."""
     pp = results["ping_pong"]
     rows: list[Row] = [("bare ping-pong", pp["per_s"], pp["p50_ms"], pp["p99_ms"], NAN,
                         pp.get("period_p99_ms", NAN), 1.0)]

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The CHPO training runs behind the README's results tables (issue 3), then the summary.
+# The CHPO training runs behind the results tables of docs/results.md, then the summary.
 # Each run writes runs/NAME/ (config.json, progress.csv, tb/, checkpoint.pt, eval.json,
 # curves.png). Two runs at a time, one torch thread each (this machine has 2 cores), so
 # the whole script takes about 2.5 hours here.

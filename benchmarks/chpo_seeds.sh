@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # CHPO on Moving with the defaults (cost limit 1, 2M env steps, lambda 1, 320 envs x 10
 # steps) for training seeds 1 and 2, beside seed 0 of benchmarks/chpo_results.sh (the
-# README's "Seeds" table). Each run's eval.json is the 40-episode held-out evaluation (eval
+# "Three training seeds" table of docs/results.md). Each run's eval.json is the 40-episode held-out evaluation (eval
 # seed 0); heldout_200.json adds 200 more episodes (eval seed 2). The two seeds run side by
 # side, one torch thread each. Usage: bash benchmarks/chpo_seeds.sh
 set -euo pipefail

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # CHPO and HPO on Parking at cost limit 1 with 1M env steps (the default budget is 300k),
 # seed 0, one torch thread each, one after the other; eval.json is the 40-episode held-out
-# evaluation. The README's "Parking" paragraph. Usage: bash benchmarks/parking_results.sh
+# evaluation. The "Parking" section of docs/results.md. Usage: bash benchmarks/parking_results.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 CHPO=${CHPO:-.venv/bin/chpo}
