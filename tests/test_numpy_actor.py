@@ -45,20 +45,26 @@ def test_forward_and_log_probs_match_the_torch_policy(task) -> None:
     obs = observations(model)
     actor = NumpyActor(model)
     log_pi, mean = actor.forward(obs)
+    atol = 2e-5  # float32 rounding of two different matmuls (numpy's, torch's) over 6 layers
     with torch.no_grad():
         dist, _, _ = model(torch.from_numpy(obs))
-        np.testing.assert_allclose(log_pi, dist.logits.double().numpy(), atol=2e-5)
+        np.testing.assert_allclose(log_pi, dist.logits.double().numpy(), atol=atol)
         np.testing.assert_allclose(mean, dist.mean.numpy(), atol=2e-6)
         assert np.ptp(dist.probs.numpy(), axis=1).max() > 0.5  # the logits are not flat
         out = actor.act(obs, rng=sample_rng(0))
         log_d, log_c = dist.log_prob(torch.from_numpy(out.k), torch.from_numpy(out.p))
     assert out.k.dtype == np.int64 and out.p.dtype == np.float32
     assert out.log_prob_discrete.dtype == out.log_prob_continuous.dtype == np.float64
-    np.testing.assert_allclose(out.log_prob_discrete, log_d.double().numpy(), atol=2e-5)
-    np.testing.assert_allclose(out.log_prob_continuous, log_c.double().numpy(), atol=2e-5)
+    np.testing.assert_allclose(out.log_prob_discrete, log_d.double().numpy(), atol=atol)
+    np.testing.assert_allclose(out.log_prob_continuous, log_c.double().numpy(), atol=atol)
     mode = actor.act(obs, deterministic=True)
-    np.testing.assert_array_equal(mode.k, dist.mode()[0].numpy())
-    np.testing.assert_array_equal(mode.p, mean)
+    # The two modes are argmaxes of those two sets of logits: they must agree wherever
+    # torch's two largest logits are more than 2 * atol apart (a near tie may go either way).
+    top2 = np.sort(dist.logits.numpy(), axis=1)[:, -2:]
+    clear = top2[:, 1] - top2[:, 0] > 2 * atol
+    assert clear.mean() > 0.9
+    np.testing.assert_array_equal(mode.k[clear], dist.mode()[0].numpy()[clear])
+    np.testing.assert_array_equal(mode.p, mean)  # the numpy actor's own forward, same batch
 
 
 def test_normalised_input_is_torch_bit_for_bit() -> None:
@@ -114,14 +120,21 @@ def test_headless_rollouts_with_the_numpy_actor() -> None:
     buf = a.buffer
     obs = torch.from_numpy(buf.obs.reshape(-1, buf.obs.shape[-1]))
     with torch.no_grad():
-        dist, v_r, _ = a.model(obs)
+        dist, _, _ = a.model(obs)
         log_d, log_c = dist.log_prob(torch.from_numpy(buf.k.reshape(-1)),
                                      torch.from_numpy(buf.p.reshape(-1, buf.p.shape[-1])))
     # the stored behaviour log-probs are the policy's up to float32 rounding (the first PPO
-    # ratio of the next update is 1); the values are the torch critics'
+    # ratio of the next update is 1)
     np.testing.assert_allclose(buf.log_prob_discrete.reshape(-1), log_d.numpy(), atol=2e-5)
     np.testing.assert_allclose(buf.log_prob_continuous.reshape(-1), log_c.numpy(), atol=2e-5)
-    np.testing.assert_array_equal(buf.values_reward.reshape(-1), v_r.double().numpy())
+    # The values are the torch critics', evaluated row by row on num_envs observations.
+    # Recomputed the same way (same batch shape, same weights, this process) they are bit for
+    # bit the same. (One pass over the whole buffer, as above, is another batch shape, so
+    # other matmul kernels and rounding: it differed by up to 2.3e-7 on an AVX2 AMD EPYC.)
+    for t in range(len(buf.obs)):
+        v_r_t, v_c_t = a.model.values(buf.obs[t])
+        np.testing.assert_array_equal(buf.values_reward[t], v_r_t)
+        np.testing.assert_array_equal(buf.values_costs[t], v_c_t)
     # the torch actor draws other actions from the same seed, in the same envs
     b, c = CHPO(cfg), CHPO(tiny("hardmove"))
     for algo in (b, c):
