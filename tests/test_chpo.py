@@ -48,6 +48,7 @@ def same_value(a, b) -> bool:
 
 
 def assert_rows_equal(rows_a, rows_b):
+    # Exact: both runs are the same computation (same config, shapes, order, process).
     assert len(rows_a) == len(rows_b)
     for ra, rb in zip(rows_a, rows_b, strict=True):
         assert ra.keys() == rb.keys()
@@ -370,15 +371,18 @@ def test_rollout_next_values_bootstrap_truncation_from_final_obs():
         if buf.terminated[t, i]:
             pytest.skip("the env terminated on the step chosen for truncation")
         assert buf.episode_end[t, i]
-        v_r, v_c = algo.model.values(finals[t][i:i + 1])
-        assert buf.next_values_reward[t, i] == v_r[0]
-        np.testing.assert_array_equal(buf.next_values_costs[t, i], v_c[0])
+        # The same batch as record_step's (every env truncated on step t), so the same floats.
+        cut = np.flatnonzero(buf.episode_end[t] & ~buf.terminated[t])
+        v_r, v_c = algo.model.values(finals[t][cut])
+        j = int(np.flatnonzero(cut == i)[0])
+        assert buf.next_values_reward[t, i] == v_r[j]
+        np.testing.assert_array_equal(buf.next_values_costs[t, i], v_c[j])
         # the final obs is not the reset obs that the next row holds
         assert buf.next_values_reward[t, i] != buf.values_reward[t + 1, i]
-    cont = ~buf.episode_end[:-1]
+    cont = ~buf.episode_end[:-1]  # copies of the next row's values: exact
     np.testing.assert_array_equal(buf.next_values_reward[:-1][cont], buf.values_reward[1:][cont])
     np.testing.assert_array_equal(buf.next_values_costs[:-1][cont], buf.values_costs[1:][cont])
-    last_r, last_c = algo.model.values(algo.obs)
+    last_r, last_c = algo.model.values(algo.obs)  # finish_rollout's own call: same batch
     keep = ~buf.episode_end[-1]
     np.testing.assert_array_equal(buf.next_values_reward[-1][keep], last_r[keep])
 

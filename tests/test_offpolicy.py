@@ -447,7 +447,8 @@ def test_exploration_follows_the_schedule(algo):
     assert np.all(np.abs(counts - 1 / len(counts)) < 0.05)  # uniform discrete choice
     assert p.min() < -0.9 and p.max() > 0.9  # uniform parameters
     k0, p0, _ = algo_obj.explore(many, epsilon=0.0, sigma=0.0)
-    assert len(set(k0.tolist())) == 1 and np.all(p0 == p0[0])  # greedy, no noise
+    greedy = algo_obj.actor.act(many)  # the same network on the same batch: the same floats
+    assert np.array_equal(k0, greedy.k) and np.array_equal(p0, greedy.p)  # greedy, no noise
     _, p1, _ = algo_obj.explore(many, epsilon=0.0, sigma=0.1)
     assert 0.07 < float(np.std(p1[:, 0])) < 0.13
     assert algo_obj.epsilon() == 1.0
@@ -470,7 +471,8 @@ def test_greedy_envs_act_greedily_and_drive_the_multiplier(algo):
 
     def recording_explore(obs, epsilon, sigma):
         out = explore(obs, epsilon, sigma)
-        seen.append((epsilon, sigma, out, algo_obj.actor.act(obs[:2])))  # the acting policy
+        # the acting policy on explore's own batch (another batch size could round otherwise)
+        seen.append((epsilon, sigma, out, algo_obj.actor.act(obs)))
         return out
 
     algo_obj.explore = recording_explore  # type: ignore[method-assign]
@@ -487,8 +489,8 @@ def test_greedy_envs_act_greedily_and_drive_the_multiplier(algo):
     for epsilon, sigma, (k, p, _), greedy in seen:
         np.testing.assert_array_equal(epsilon, [0, 0, 1, 1])
         np.testing.assert_array_equal(sigma, [0, 0, sigma[2], sigma[3]])
-        np.testing.assert_array_equal(k[:2], greedy.k)
-        np.testing.assert_allclose(p[:2], greedy.p, rtol=1e-5, atol=1e-7)  # batch-size ulps
+        np.testing.assert_array_equal(k[:2], greedy.k[:2])
+        np.testing.assert_array_equal(p[:2], greedy.p[:2])  # sigma 0 adds an exact zero
     greedy_count = sum(e < 2 for e in ended_envs)
     assert 0 < greedy_count < len(ended_envs)
     assert row["charts/greedy_episodes"] == greedy_count
