@@ -3,9 +3,13 @@
 Both start from the same state (read off the core after a seeded reset) and take the same
 random actions (some parameters out of range, to exercise clipping); observations, rewards,
 costs, end flags and success must agree at every step. End flags and costs must be equal.
-Moving agrees bit for bit; Sliding and HardMove agree to 1e-12, because numpy's ``arctan2``
-differs from ``math.atan2`` by one ulp on about 8% of inputs (measured here), and both tasks
-take an ``atan2`` (Sliding's direction of motion, HardMove's heading).
+Observations and rewards agree to 1e-12, not bit for bit: the two are not the same
+computation. The core's trigonometry runs numpy's kernels, which numpy picks by CPU (SIMD
+dispatch), the reference's runs ``math`` (the C library). ``np.arctan2`` differed from
+``math.atan2`` by one ulp on a few percent of inputs on the machine the reference was
+written on, and on none of 200 000 on an AVX2 AMD EPYC (numpy 2.4); Sliding and HardMove
+take an ``atan2``. Moving's ``np.cos`` / ``np.sin`` agreed on both, which nothing
+guarantees on other CPUs or numpy versions.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import reference_tasks as ref
 
 from chpo_core.tasks import HybridVectorEnv, make_task
 
-FLOAT_TOL = 1e-12
+FLOAT_TOL = 1e-12  # two implementations with CPU-dispatched kernels: see the docstring
 
 POINT_CASES = [
     ("moving", {"num_zones": 0}, ref.RefMoving),
@@ -62,7 +66,6 @@ def _actions(spec, rng, steps, n, bias_brake=False):
 @pytest.mark.parametrize(("name", "kwargs", "ref_cls"), POINT_CASES,
                          ids=[f"{c[0]}-{i}" for i, c in enumerate(POINT_CASES)])
 def test_point_tasks_match_reference_step_for_step(name, kwargs, ref_cls):
-    tol = 0.0 if name == "moving" else FLOAT_TOL  # see the module docstring
     task = make_task(name, **kwargs)
     n, steps = 40, 210
     env = HybridVectorEnv(task, num_envs=n, autoreset=False)
@@ -81,8 +84,8 @@ def test_point_tasks_match_reference_step_for_step(name, kwargs, ref_cls):
         for i in np.flatnonzero(alive):
             r_obs, r_reward, r_cost, r_term, r_info = refs[i].step(int(ks[t, i]),
                                                                   ps[t, i].tolist())
-            np.testing.assert_allclose(obs64[i], r_obs, rtol=0, atol=tol)
-            assert abs(out.reward[i] - r_reward) <= tol
+            np.testing.assert_allclose(obs64[i], r_obs, rtol=0, atol=FLOAT_TOL)
+            assert abs(out.reward[i] - r_reward) <= FLOAT_TOL
             assert out.cost[i, 0] == r_cost
             assert bool(out.terminated[i]) == r_term
             assert bool(out.info["success"][i]) == r_info["success"]
