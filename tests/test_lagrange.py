@@ -163,7 +163,9 @@ def test_hppo_lag_through_the_cli(tmp_path):
 
 def test_hppo_lag_with_lambda_zero_is_hpo():
     # With lambda = 0 the penalised advantage is A_r: HPPO-Lag takes HPO's steps exactly
-    # (what the Moving runs at limit 1 show, where the cost stays below the limit).
+    # (what the Moving runs at limit 1 show, where the cost stays below the limit). Exact,
+    # not close: (A_r - A_c @ 0) / (1 + 0) is A_r bit for bit (a sum of zeros, a division by
+    # one), and the rest is the same code on the same shapes.
     lag = make_algorithm(tiny(lagrange_init=0.0, cost_limits=(1e6,)))
     hpo = make_algorithm(tiny(algo="hpo", cost_limits=(1e6,)))
     for _ in range(3):

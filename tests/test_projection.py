@@ -47,7 +47,8 @@ def _one_cost_step(projection: bool) -> dict[str, torch.Tensor]:
 def test_projection_changes_only_the_actors_step():
     plain, projected = _one_cost_step(False), _one_cost_step(True)
     w0 = "net.weights.0"
-    # The critics' members (2 and up) move exactly as without the option ...
-    torch.testing.assert_close(plain[w0][2:], projected[w0][2:])
+    # The critics' members (2 and up) move exactly as without the option: bit for bit, as
+    # their gradients are the same backward pass plus the reward part's exact zeros ...
+    torch.testing.assert_close(plain[w0][2:], projected[w0][2:], rtol=0, atol=0)
     # ... while the actors' step differs (the reward part was added).
     assert not torch.allclose(plain[w0][:2], projected[w0][:2])
