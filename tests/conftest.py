@@ -1,4 +1,4 @@
-"""Session-wide test setup: a private, loopback-only ROS 2 environment.
+"""Test setup for the whole test run: a private, loopback-only ROS 2 environment.
 
 Every process that may start rclpy (this pytest process, its xdist workers and any
 subprocess a test starts) must run with
@@ -10,7 +10,7 @@ subprocess a test starts) must run with
 * ``ROS_LOG_DIR`` in a temporary folder.
 
 The variables are set in ``os.environ`` when this module is imported, so they hold for the
-whole session, including code that runs at collection time; the autouse fixture
+whole test run, including code that runs at collection time; the autouse fixture
 ``_private_ros_domain`` then gives each test its own domain id. Subprocesses should be
 started with :func:`ros_subprocess_env` (or the ``ros_env`` fixture), which returns the
 environment of the current test.

@@ -1,8 +1,8 @@
 """Shared helpers of the ROS-layer tests: private rclpy contexts, bounded spinning, the test
 responder (a test double for the policy node) and headless reference runs.
 
-The session-wide ROS environment (private domain per test, loopback-only discovery, temp
-log folder) comes from ``tests/conftest.py``.
+The ROS environment of the whole test run (private domain per test, loopback-only
+discovery, temp log folder) comes from ``tests/conftest.py``.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ def load_module(path: Path, name: str) -> Any:
     return module
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")  # loaded once: tests/ros has no __init__.py, so once per run
 def responder() -> Any:
     """The test responder module (``scripted_action``, ``ResponderNode``, ``FAULTS``)."""
     pytest.importorskip("rclpy")
