@@ -1,6 +1,6 @@
 """Reference figures: scripted controllers and a random policy on every task.
 
-These are the numbers an RL result is compared with (TASKS.md asks for them): for
+These are the numbers an RL result is compared with (docs/tasks.md, "Reference figures"): for
 Moving/Sliding/HardMove without zones, with zones ignored (straight line) and with zones
 avoided (one detour waypoint), in the default and the harder variants; for Parking, the
 scripted planner. Each row is ``--episodes`` held-out episodes (episode ``i`` seeded

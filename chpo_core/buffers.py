@@ -1,4 +1,4 @@
-"""Rollout storage and the return/advantage estimator (ALGORITHMS.md, step 2).
+"""Rollout storage and the return/advantage estimator (docs/algorithms.md, CHPO step 2).
 
 The paper's estimator is the T-step return with bootstrap,
 ``A_t = -V(s_t) + r_t + gamma r_{t+1} + ... + gamma^{T-t} V(s_T)``: GAE with ``lambda = 1``.

@@ -1,4 +1,4 @@
-"""Held-out evaluation of a trained policy (ALGORITHMS.md, "Evaluation protocol").
+"""Held-out evaluation of a trained policy (docs/algorithms.md, "Evaluation protocol").
 
 Episode ``i`` of an evaluation with seed ``s`` is a fresh env seeded
 ``EVAL_SEED_BASE + 1000 s + i``, disjoint from every training env seed (``1000 s' + i'``

@@ -4,7 +4,7 @@ Each message has a plain ``NamedTuple`` twin (``ObservationData``, ``ActionData`
 ``TransitionData``, ``PolicyUpdateData``) or, for ``TaskSpec``, the frozen dataclass
 :class:`SpecInfo`; ``build_*`` turns the twin into a message and ``parse_*`` back.
 
-Fast paths (ROS.md): ``float32[]`` / ``float64[]`` fields are written as ``array.array`` built
+Fast paths: ``float32[]`` / ``float64[]`` fields are written as ``array.array`` built
 from the array's bytes (assigning a numpy array makes rosidl iterate it element by element)
 and read with ``np.frombuffer``. Parsed arrays are read-only views sharing the message's
 memory (the message stays alive as long as the view); pass ``copy=True`` to own them.

@@ -1,4 +1,4 @@
-"""Topic names and the QoS profile of every role (ROS.md, "Conventions"; docs/ros.md).
+"""Topic names and the QoS profile of every role (docs/ros.md, "Topics, services and QoS").
 
 Names are *relative*, so one sim per namespace gives ``/env_0/observation``, ... Every
 publisher and subscription is created with :data:`QOS_OVERRIDES`, so a profile can be changed

@@ -1,4 +1,4 @@
-"""Config dataclasses -> ROS parameters with ``ParameterDescriptor``s (ROS.md, "Conventions").
+"""Config dataclasses -> ROS parameters with ``ParameterDescriptor``s (docs/ros.md, "Parameters").
 
 A node's configuration is one frozen dataclass whose fields are made with :func:`option`
 (default, description, range or choices, read-only or not) and whose ``__post_init__`` checks

@@ -2,7 +2,7 @@
 
 rclpy's own signal handlers are replaced by ones that only set a flag, and the loop spins in
 bounded ``spin_once`` steps, so SIGTERM / SIGINT always stop a node within ~0.1 s (a blocking
-``spin()`` cannot be interrupted once rclpy's handlers are off, SETUP.md). On stop, a node
+``spin()`` cannot be interrupted once rclpy's handlers are off). On stop, a node
 gets :meth:`ChpoNode.on_stop` with a bounded spin function to drain what is already queued
 (the recorder writes the last transitions), then waits (bounded) until its subscribers have
 acknowledged everything it published, before the context shuts down.

@@ -1,7 +1,7 @@
 """Independent plain-Python reference implementation of the four CPMDP tasks.
 
-Written straight from ``/work/shared/spec/TASKS.md`` (the contract) and, for the three
-gym-hybrid tasks, from the public gym-hybrid / DI-engine sources the spec cites.  It does
+Written straight from the task contract (``docs/tasks.md``) and, for the three
+gym-hybrid tasks, from the public gym-hybrid / DI-engine sources that file cites.  It does
 not import or read anything from ``chpo_core``: tests compare the vectorised core against
 this file.
 
@@ -118,7 +118,7 @@ def _segment_point_distance(x0: float, y0: float, x1: float, y1: float,
 class _ZoneTaskBase:
     """Shared machinery of RefMoving / RefSliding / RefHardMove.
 
-    Choices made where TASKS.md is silent or ambiguous (shared by the three tasks):
+    Choices made where the paper and the upstream sources are silent (shared by the three tasks):
 
     * Zone disks are CLOSED: a point is inside zone i iff ``sqrt(dx*dx + dy*dy) <= r``.
       The segment touches a zone iff the distance from the centre to the segment (projection
@@ -453,9 +453,9 @@ class RefHardMove(_ZoneTaskBase):
 # ---------------------------------------------------------------------------
 
 class RefParking:
-    """Parking on Reeds-Shepp-like primitives (layout and constants from TASKS.md).
+    """Parking on Reeds-Shepp-like primitives (layout and constants: docs/tasks.md, "Parking").
 
-    Choices made where TASKS.md is silent or ambiguous:
+    Choices made where the paper is silent or ambiguous:
 
     * Geometry.  Lot x in [-12, 12], y in [-8, 8].  Slot [-1.25, 1.25] x [-8, -2.7], slot
       centre (0, -5.35).  Parked cars: axis-aligned boxes [1.6, 3.6] x [-7.5, -3.2] and

@@ -1,4 +1,4 @@
-"""Contract tests run over every registered task (TASKS.md, "Common contract")."""
+"""Contract tests run over every registered task (docs/tasks.md, "Common contract")."""
 
 from __future__ import annotations
 

@@ -9,7 +9,7 @@ PID), then maximises both surrogates with the penalised advantage
 
     A = (A_r - sum_i lambda_i A_ci) / (1 + sum_i lambda_i)
 
-(ALGORITHMS.md; OmniSafe's PPO-Lag form). The penalised advantage is normalised per
+(docs/algorithms.md, "HPPO-Lag"; OmniSafe's PPO-Lag form). The penalised advantage is normalised per
 minibatch like CHPO's (``normalize_advantages``), so the division keeps the scale of the
 raw mix comparable across lambda and the normalisation keeps the step size CHPO's.
 """

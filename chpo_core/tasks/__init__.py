@@ -1,4 +1,4 @@
-"""The four constrained hybrid-action tasks as vectorised numpy cores (TASKS.md).
+"""The four constrained hybrid-action tasks as vectorised numpy cores (docs/tasks.md).
 
 ``make_task("moving", num_zones=4)`` returns the frozen task (parameters + pure functions);
 ``HybridVectorEnv(task, num_envs)`` runs N copies with masked auto-reset. The Gymnasium

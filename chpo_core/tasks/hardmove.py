@@ -1,4 +1,4 @@
-"""HardMove: DI-engine's HardMove-v0 plus danger zones (TASKS.md, "HardMove").
+"""HardMove: DI-engine's HardMove-v0 plus danger zones (docs/tasks.md, "HardMove").
 
 ``n`` actuators point at angles ``2 pi i / n``. Discrete ``k`` (``K = 2^n``) switches on the
 actuators whose bit is set, actuator 0 being the most significant bit (n = 4: mask

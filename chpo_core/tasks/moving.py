@@ -1,4 +1,4 @@
-"""Moving: gym-hybrid's Moving-v0 plus circular danger zones (TASKS.md, "Moving").
+"""Moving: gym-hybrid's Moving-v0 plus circular danger zones (docs/tasks.md, "Moving").
 
 Discrete actions: 0 accelerate by ``a in [0, 0.5]``, 1 turn by ``omega in [-pi/2, pi/2]``,
 2 brake (speed -0.1, or 0 below 0.1). After the primitive the agent moves ``dt * v`` along its

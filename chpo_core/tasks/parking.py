@@ -1,4 +1,4 @@
-"""Parking: the CHPO paper's own task on Reeds-Shepp-like primitives (TASKS.md, "Parking").
+"""Parking: the CHPO paper's own task on Reeds-Shepp-like primitives (docs/tasks.md, "Parking").
 
 A car (2.0 m x 4.3 m, wheelbase 2.7 m, turning radius 5 m) starts in the aisle of a parking lot
 and must park in the slot between two parked cars, nose-in or reverse-in. One step drives one
@@ -289,7 +289,7 @@ def _spec() -> TaskSpec:
 
 @dataclass(frozen=True)
 class Parking(HybridTask[ParkingState]):
-    """Parking on left-arc / straight / right-arc primitives (TASKS.md, "Parking").
+    """Parking on left-arc / straight / right-arc primitives (docs/tasks.md, "Parking").
 
     Layout (metres): lot ``[-12, 12] x [-8, 8]``; slot ``x in [-1.25, 1.25], y in [-8, -2.7]``,
     centre ``(0, -5.35)``; parked cars ``x in +-[1.6, 3.6], y in [-7.5, -3.2]``; wall ``y >=

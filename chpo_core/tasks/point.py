@@ -2,7 +2,7 @@
 
 The three gym-hybrid tasks share field, target, spawn, reward, termination and the
 10-value observation; they differ only in how one action moves the agent (``_move``) and in
-the success test. Danger zones (TASKS.md) are added on top: ``num_zones=0`` is the
+the success test. Danger zones (docs/tasks.md) are added on top: ``num_zones=0`` is the
 reference task exactly.
 
 Arithmetic notes (why the code looks the way it does): squares are written ``a * a``, which
@@ -241,7 +241,7 @@ class PointTask(HybridTask[PointState]):
         return StepOutput(new_state, reward, cost, terminated, info)
 
     def observe(self, state: PointState, dtype: type = np.float64) -> np.ndarray:
-        """The reference's 10 values, then ``(zx_i - x, zy_i - y)`` per zone (TASKS.md)."""
+        """The reference's 10 values, then ``(zx_i - x, zy_i - y)`` per zone (docs/tasks.md)."""
         n = state.x.shape[0]
         # Built as rows of an (obs_dim, N) buffer: each row write is one contiguous
         # (casting) copy, where the column writes of an (N, obs_dim) array are strided and

@@ -1,4 +1,4 @@
-"""Sliding: gym-hybrid's Sliding-v0 plus danger zones (TASKS.md, "Sliding").
+"""Sliding: gym-hybrid's Sliding-v0 plus danger zones (docs/tasks.md, "Sliding").
 
 As Moving, but with inertia: the agent moves along its velocity direction ``phi``, which the
 observation does not show. Accelerating adds ``a`` along the heading to the velocity vector;
@@ -27,7 +27,7 @@ class Sliding(Moving):
     def _move(self, s: PointState, k: np.ndarray, p: np.ndarray) -> PointState:
         n = self._primitive(s, k, p)  # turn and brake as in Moving; accelerate redone below
         v, phi, cos_phi, sin_phi = n.v, s.phi.copy(), s.cos_phi.copy(), s.sin_phi.copy()
-        # accelerate: v' = |v e^{i phi} + a e^{i theta}|, phi' its direction (TASKS.md).
+        # accelerate: v' = |v e^{i phi} + a e^{i theta}|, phi' its direction (docs/tasks.md).
         acc = np.flatnonzero(k == 0)
         a = MAX_ACCELERATION * (p[acc, 0] + 1) / 2
         v0, theta = s.v[acc], s.theta[acc]

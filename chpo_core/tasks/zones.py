@@ -1,4 +1,4 @@
-"""Circular danger zones: placement at reset and the swept per-step cost (TASKS.md).
+"""Circular danger zones: placement at reset and the swept per-step cost (docs/tasks.md).
 
 Zones live in state as ``zone_x, zone_y (N, Z)`` plus ``valid (N, Z)``; a dropped zone (no valid
 placement within the bounded number of tries) has ``valid=False``, never costs and is reported

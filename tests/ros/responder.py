@@ -81,7 +81,8 @@ class ResponderNode(ChpoNode):
         self.pub = self.create_publisher(HybridAction, itf.ACTION, itf.CONTROL)
         self.create_subscription(TaskSpecMsg, itf.TASK_SPEC, self._on_spec, itf.LATCHED)
         self.create_subscription(Observation, itf.OBSERVATION, self._on_obs, itf.CONTROL)
-        # Publish only once every action subscriber has matched (SETUP.md): until then, queue.
+        # Publish only once every action subscriber has matched (docs/ros.md, "The loop
+        # contract"): until then, queue.
         self.create_timer(0.01, self._flush)
 
     def _on_spec(self, msg: TaskSpecMsg) -> None:
