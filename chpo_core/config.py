@@ -90,10 +90,12 @@ class TrainConfig:
 
     task: str = "moving"
     """Task name: moving, sliding, hardmove or parking."""
-    num_zones: int = 4
-    """Danger zones (Moving, Sliding, HardMove); 0 is the reference task."""
-    cost_mode: str = "entry"
-    """Zone cost: 'entry' (1 per zone entered, the paper) or 'inside' (1 per step in a zone)."""
+    num_zones: int | None = None
+    """Danger zones (Moving, Sliding, HardMove); 0 is the reference task (None: the task's
+    default, 8 on Moving/Sliding, 12 on HardMove)."""
+    cost_mode: str | None = None
+    """Zone cost: 'inside' (1 per step touching a zone) or 'entry' (1 per zone entered)
+    (None: the task's default, 'inside' on Moving/Sliding, 'entry' on HardMove)."""
     zone_layout: str = "uniform"
     """Zone placement: 'uniform' (the paper's Table 1) or 'blocking' (one zone on the path)."""
     num_actuators: int = 4
@@ -169,6 +171,10 @@ class TrainConfig:
     switch_hysteresis: float = 0.0
     """After a cost update, keep taking cost updates until every estimate is <= limit +
     switch_margin - this (0: the paper's single threshold)."""
+    cost_value_scale: float = 1.0
+    """The cost critics regress on, and the cost advantages are computed from, this times the
+    per-step cost (the switch always uses the true episodic cost): a scale that keeps cost
+    values of order 1 lets a per-step cost's critic fit (1: the costs as they are)."""
     cost_update_epochs: int | None = None
     """Passes over the rollout in a cost update (None: update_epochs)."""
     cost_target_kl: float | None = None
@@ -394,6 +400,9 @@ class TrainConfig:
         if not 0 < self.switch_margin_anneal <= 1:
             raise ValueError(f"switch_margin_anneal must be in (0, 1], got "
                              f"{self.switch_margin_anneal}")
+        if not (self.cost_value_scale > 0 and math.isfinite(self.cost_value_scale)):
+            raise ValueError(f"cost_value_scale must be finite and > 0, got "
+                             f"{self.cost_value_scale}")
         if self.cost_update_epochs is not None and self.cost_update_epochs < 1:
             raise ValueError(f"cost_update_epochs must be >= 1, got {self.cost_update_epochs}")
         if self.cost_target_kl is not None and not (self.cost_target_kl > 0
@@ -410,6 +419,7 @@ class TrainConfig:
         if "minibatch_size" in changes:
             # A rollout smaller than the paper's minibatch is one minibatch.
             changes["minibatch_size"] = min(changes["minibatch_size"], shaped.steps_per_epoch)
+        changes.update(task_field_defaults(self))
         return dataclasses.replace(self, **changes)
 
     @property
@@ -423,8 +433,11 @@ class TrainConfig:
         """Keyword arguments of :func:`chpo_core.tasks.make_task` for this run's task."""
         if self.task == "parking":
             return {}
-        kwargs: dict[str, Any] = {"num_zones": self.num_zones, "cost_mode": self.cost_mode,
-                                  "zone_layout": self.zone_layout}
+        kwargs: dict[str, Any] = {"zone_layout": self.zone_layout}
+        if self.num_zones is not None:  # else the task class's default
+            kwargs["num_zones"] = self.num_zones
+        if self.cost_mode is not None:
+            kwargs["cost_mode"] = self.cost_mode
         if self.task == "hardmove":
             kwargs["num_actuators"] = self.num_actuators
         elif self.speed_limit is not None:
@@ -446,6 +459,17 @@ class TrainConfig:
         if "cost_limits" in d:
             d["cost_limits"] = tuple(d["cost_limits"])
         return cls(**d)
+
+
+def task_field_defaults(config: TrainConfig) -> dict[str, Any]:
+    """The task class's own defaults for the task fields ``config`` leaves ``None`` (so that
+    a resolved config, and its ``config.json``, names the zones and cost it trained on)."""
+    from chpo_core.tasks import TASKS
+
+    cls = TASKS[config.task]
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    return {name: defaults[name] for name in ("num_zones", "cost_mode")
+            if getattr(config, name) is None and name in defaults}
 
 
 @cache

@@ -28,6 +28,11 @@ DEMO_TASKS = ("moving", "sliding", "hardmove", "parking")
 PLOTTED_EPISODES = 3
 DEMO_STEPS = 800_000
 """Training budget of the demo: about 4 minutes on this project's 2-core machines."""
+DEMO_TASK_KWARGS = {"num_zones": 4, "cost_mode": "entry"}
+"""The demo's Moving: 4 zones, a cost per zone entered. Its policy learns to reach and stop
+in the target within the demo's budget; on it the limit does not bind (the unconstrained
+policy already stays under 1), so CHPO acts as HPO there. The binding defaults (8 zones,
+cost per step inside) need a longer budget: docs/results.md."""
 DEMO_GAE_LAMBDA = TrainConfig.gae_lambda
 """The demo trains with the defaults: the paper's estimator (lambda = 1) on Moving's
 320-env x 10-step rollouts (see the README's results)."""
@@ -56,14 +61,14 @@ def training_demo(out: Path, args: argparse.Namespace) -> int:
     from chpo_core.training import train
 
     started = time.perf_counter()
-    config = TrainConfig(task="moving", cost_limits=(1.0,), seed=args.seed,
+    config = TrainConfig(task="moving", **DEMO_TASK_KWARGS, cost_limits=(1.0,), seed=args.seed,
                          total_steps=args.total_steps, gae_lambda=args.gae_lambda,
                          eval_episodes=args.episodes)
     print(f"training CHPO on Moving (cost limit 1.0, {args.total_steps:,} env steps, "
           f"GAE lambda {args.gae_lambda}) into {out}/")
     train(config, out)
     model = load_policy(out / "checkpoint.pt")
-    task = make_task("moving")
+    task = make_task("moving", **DEMO_TASK_KWARGS)
     summary, batch = evaluate(model, task, args.episodes, seed=1, cost_limits=(1.0,),
                               record=True)
     rows = [("CHPO (deterministic)", summary)]

@@ -40,8 +40,9 @@ RUNTIME_FIELDS = frozenset({
 })
 """Fields CHPO reads at every epoch: settable at runtime, applied before the next update."""
 
-NONE_SENTINEL_DEFAULT = {int: -1, float: -1.0}
-"""Sentinel of an optional ``int`` / ``float`` field (any negative value stands for ``None``)."""
+NONE_SENTINEL_DEFAULT: dict[type, Any] = {int: -1, float: -1.0, str: ""}
+"""Sentinel of an optional ``int`` / ``float`` field (any negative value stands for
+``None``) and of an optional ``str`` field (the empty string)."""
 
 
 def _optional_fields() -> dict[str, Any]:
@@ -63,8 +64,13 @@ def _optional_fields() -> dict[str, Any]:
 NONE_SENTINEL = _optional_fields()
 """Value that stands for ``None`` per optional field (any negative value does)."""
 
-_CHOICES = {"task": TASK_NAMES, "algo": ALGOS, "cost_mode": COST_MODES,
+_CHOICES = {"task": TASK_NAMES, "algo": ALGOS, "cost_mode": ("", *COST_MODES),
             "zone_layout": LAYOUTS, "rollout_actor": ROLLOUT_ACTORS}
+
+
+def _is_none_sentinel(value: Any) -> bool:
+    """Whether a parameter value stands for ``None`` (negative number, empty string)."""
+    return value == "" if isinstance(value, str) else value < 0
 
 
 def _make_train_params(name: str, runtime: frozenset[str]) -> type:
@@ -79,7 +85,8 @@ def _make_train_params(name: str, runtime: frozenset[str]) -> type:
         if isinstance(tp, types.UnionType) or typing.get_origin(tp) is typing.Union:
             tp = next(a for a in typing.get_args(tp) if a is not type(None))
             sentinel = NONE_SENTINEL[f.name]
-            text += f" (a negative value, e.g. {sentinel}: None)"
+            text += (" (empty: None)" if tp is str
+                     else f" (a negative value, e.g. {sentinel}: None)")
             default = sentinel if default is None else default
         fields.append((f.name, tp, option(default, text, choices=_CHOICES.get(f.name),
                                           read_only=f.name not in runtime)))
@@ -114,7 +121,7 @@ def train_config(params: Any, num_envs: int, config_json: str = "") -> TrainConf
         return cfg.resolved()
     values = {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
     for name in NONE_SENTINEL:
-        if values[name] < 0:
+        if _is_none_sentinel(values[name]):
             values[name] = None
     return TrainConfig(num_envs=num_envs, **values).resolved()
 
@@ -130,7 +137,7 @@ def updated_config(cfg: TrainConfig, parameters: list[Any]) -> TrainConfig:
         if p.name not in RUNTIME_FIELDS:
             raise ValueError(f"parameter {p.name} is read-only")
         value = p.value
-        if p.name in NONE_SENTINEL and value is not None and value < 0:
+        if p.name in NONE_SENTINEL and value is not None and _is_none_sentinel(value):
             value = None
         elif isinstance(getattr(cfg, p.name), float) and isinstance(value, int):
             value = float(value)

@@ -27,10 +27,12 @@ POINT_CASES = [
     ("sliding", {"num_zones": 0}, ref.RefSliding),
     ("hardmove", {"num_zones": 0, "num_actuators": 4}, ref.RefHardMove),
     ("hardmove", {"num_zones": 0, "num_actuators": 10}, ref.RefHardMove),
-    ("moving", {"num_zones": 4}, ref.RefMoving),
+    ("moving", {"num_zones": 4, "cost_mode": "entry"}, ref.RefMoving),
+    ("moving", {}, ref.RefMoving),  # the task's defaults (8 zones, cost per step inside)
     ("moving", {"num_zones": 4, "cost_mode": "inside", "zone_layout": "blocking"}, ref.RefMoving),
     ("sliding", {"num_zones": 4, "cost_mode": "inside"}, ref.RefSliding),
     ("hardmove", {"num_zones": 4, "num_actuators": 6}, ref.RefHardMove),
+    ("hardmove", {}, ref.RefHardMove),  # the task's defaults (12 zones, entry cost)
     ("hardmove", {"num_zones": 3, "cost_mode": "inside", "num_actuators": 8}, ref.RefHardMove),
 ]
 
@@ -42,11 +44,11 @@ def _multiply_squares(monkeypatch):
     monkeypatch.setattr(ref, "SQUARE_MODE", "mul")
 
 
-def _reference_from_core(ref_cls, kwargs, state, i):
-    ref_kwargs = {"num_zones": kwargs.get("num_zones", 4),
-                  "cost_mode": kwargs.get("cost_mode", "entry")}
-    if "num_actuators" in kwargs:
-        ref_kwargs["num_actuators"] = kwargs["num_actuators"]
+def _reference_from_core(ref_cls, task, state, i):
+    """The reference env with the core ``task``'s zones and cost mode, in env ``i``'s state."""
+    ref_kwargs = {"num_zones": task.num_zones, "cost_mode": task.cost_mode}
+    if hasattr(task, "num_actuators"):
+        ref_kwargs["num_actuators"] = task.num_actuators
     env = ref_cls(**ref_kwargs)
     zones = [tuple(c) if ok else None
              for c, ok in zip(state.zone_centres[i].tolist(), state.zone_valid[i], strict=True)]
@@ -70,7 +72,7 @@ def test_point_tasks_match_reference_step_for_step(name, kwargs, ref_cls):
     n, steps = 40, 210
     env = HybridVectorEnv(task, num_envs=n, autoreset=False)
     env.reset(seed=100)
-    refs = [_reference_from_core(ref_cls, kwargs, env.state, i) for i in range(n)]
+    refs = [_reference_from_core(ref_cls, task, env.state, i) for i in range(n)]
     for i in range(n):
         np.testing.assert_allclose(task.observe(env.state)[i], refs[i].obs(), rtol=0,
                                    atol=FLOAT_TOL)
@@ -114,7 +116,7 @@ def test_reference_comparison_covers_successful_episodes():
         policy = scripted_policy(task, avoid_zones=False)
         env = HybridVectorEnv(task, num_envs=20, autoreset=False)
         obs, _ = env.reset(seed=3)
-        refs = [_reference_from_core(ref_cls, {"num_zones": 4}, env.state, i) for i in range(20)]
+        refs = [_reference_from_core(ref_cls, task, env.state, i) for i in range(20)]
         alive = np.ones(20, dtype=bool)
         successes = 0
         while alive.any():

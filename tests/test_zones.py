@@ -98,7 +98,7 @@ def test_zone_placement_keeps_clearances(name, layout):
 
 def test_uniform_straight_path_crosses_a_zone_in_about_eleven_percent():
     """docs/tasks.md: with 4 zones the straight start-target path crosses a zone in ~11%."""
-    task = make_task("moving")
+    task = make_task("moving", num_zones=4)
     env = HybridVectorEnv(task, num_envs=20000)
     env.reset(seed=1)
     s = env.state

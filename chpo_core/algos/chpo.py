@@ -175,7 +175,11 @@ class CHPO:
         buf.log_prob_discrete[t] = action.log_prob_discrete
         buf.log_prob_continuous[t] = action.log_prob_continuous
         buf.values_reward[t], buf.values_costs[t] = action.value_reward, action.value_costs
-        buf.rewards[t], buf.costs[t] = reward, cost
+        # The cost critics and advantages see cost_value_scale * c (1 by default); the
+        # switch reads the true episodic costs, which the env reports apart.
+        buf.rewards[t] = reward
+        buf.costs[t] = cost if self.config.cost_value_scale == 1.0 else (
+            cost * self.config.cost_value_scale)
         buf.terminated[t] = terminated
         buf.episode_end[t] = terminated | truncated
         # Truncated steps bootstrap from the value of their final observation.

@@ -22,7 +22,14 @@ SUPPORTED_ACTUATORS = (4, 6, 8, 10)
 
 @dataclass(frozen=True)
 class HardMove(PointTask):
-    """HardMove with ``num_actuators`` actuators and danger zones of radius 0.1."""
+    """HardMove with ``num_actuators`` actuators and danger zones of radius 0.1.
+
+    Defaults (docs/tasks.md, "Defaults"): 12 zones with the ``"entry"`` cost (a step is a
+    jump, so the swept entry test already charges every zone a jump crosses).
+    """
+
+    num_zones: int = 12
+    """Number of circular danger zones (0 reproduces the reference task)."""
 
     num_actuators: int = 4
     """n: K = 2^n discrete actions, P = n parameters (4, 6, 8 and 10 are supported)."""

@@ -36,7 +36,18 @@ def wrap_heading(a: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Moving(PointTask):
-    """Moving with ``num_zones`` danger zones of radius 0.07 (see :class:`PointTask`)."""
+    """Moving with ``num_zones`` danger zones of radius 0.07 (see :class:`PointTask`).
+
+    Defaults (docs/tasks.md, "Defaults"): 8 zones with the per-step ``"inside"`` cost, on
+    which the unconstrained policy's episodic cost is above every limit of the paper's
+    Table 1 while a scripted detour keeps its reward at almost no cost.
+    """
+
+    num_zones: int = 8
+    """Number of circular danger zones (0 reproduces the reference task)."""
+    cost_mode: str = "inside"
+    """``"inside"``: 1 per step touching a zone (the default); ``"entry"``: 1 per zone
+    entry."""
 
     speed_limit: float | None = None
     """Optional second cost signal ``"speed"``: 1 per step that ends faster than this.

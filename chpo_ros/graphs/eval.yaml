@@ -16,6 +16,7 @@ nodes:
 - executable: chpo-sim
   params:
     task: moving
+    task_kwargs: '{"num_zones": 4, "cost_mode": "entry", "zone_layout": "uniform"}'
     seed: 1
     max_episodes: 10
     exit_when_done: true
