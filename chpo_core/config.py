@@ -467,7 +467,7 @@ def task_field_defaults(config: TrainConfig) -> dict[str, Any]:
     from chpo_core.tasks import TASKS
 
     cls = TASKS[config.task]
-    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     return {name: defaults[name] for name in ("num_zones", "cost_mode")
             if getattr(config, name) is None and name in defaults}
 

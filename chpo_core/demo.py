@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,7 @@ DEMO_TASKS = ("moving", "sliding", "hardmove", "parking")
 PLOTTED_EPISODES = 3
 DEMO_STEPS = 800_000
 """Training budget of the demo: about 4 minutes on this project's 2-core machines."""
-DEMO_TASK_KWARGS = {"num_zones": 4, "cost_mode": "entry"}
+DEMO_TASK_KWARGS: dict[str, Any] = {"num_zones": 4, "cost_mode": "entry"}
 """The demo's Moving: 4 zones, a cost per zone entered. Its policy learns to reach and stop
 in the target within the demo's budget; on it the limit does not bind (the unconstrained
 policy already stays under 1), so CHPO acts as HPO there. The binding defaults (8 zones,
