@@ -2,11 +2,15 @@
 
     chpo train --task moving --algo chpo --cost-limit 1.0 --seed 0 --out runs/moving
     chpo train --resume runs/moving
+    chpo train --out runs/moving --overwrite ...   # start runs/moving again from epoch 0
     chpo eval --run runs/moving --episodes 40 --seed 1 --json eval.json [--stochastic]
               [--render DIR]
 
 Every field of :class:`chpo_core.config.TrainConfig` is a ``chpo train`` flag, its help
-text being the field's docstring.
+text being the field's docstring. Bad input ends with one line naming the flag, field or
+file: exit code 2 for arguments (a bad value, ``--out`` on a folder that holds a run), 1 for
+a damaged or foreign file (:class:`chpo_core.checkpoint.CheckpointError`,
+:class:`chpo_core.training.ProgressError`).
 """
 
 from __future__ import annotations
@@ -62,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="train CHPO or a baseline (--algo) on a task")
     train.add_argument("--out", help="run folder (created)")
     train.add_argument("--resume", metavar="DIR", help="continue the run in DIR")
+    train.add_argument("--overwrite", action="store_true",
+                       help="start again from epoch 0 in an --out DIR that holds a run "
+                            "(refused without it)")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_config_flags(train)
     ev = sub.add_parser("eval", help="evaluate a run's final policy on held-out seeds")
@@ -79,20 +86,50 @@ def build_parser() -> argparse.ArgumentParser:
 def _train(args: argparse.Namespace) -> int:
     from chpo_core.training import train
 
+    if args.resume and args.out:
+        print("chpo train: give --out DIR (a new run) or --resume DIR, not both",
+              file=sys.stderr)
+        return 2
     if args.resume:
-        result = train(None, args.resume, resume=True, progress=not args.no_progress)
+        given = [f"--{k.replace('_', '-')}" for k, v in vars(args).items()
+                 if k in _CONFIG_FIELDS and v is not None]
+        if given:
+            print(f"chpo train: --resume takes the run's config.json; {', '.join(given)} "
+                  "would be ignored (edit config.json instead)", file=sys.stderr)
+            return 2
         out = Path(args.resume)
-    else:
-        if not args.out:
-            print("chpo train: --out DIR is required (or --resume DIR)", file=sys.stderr)
-            return 2
-        try:
-            config = _config_from_args(args)
-        except ValueError as err:
-            print(f"chpo train: {err}", file=sys.stderr)
-            return 2
-        result = train(config, args.out, progress=not args.no_progress)
-        out = Path(args.out)
+        return _run_training(lambda: train(None, out, resume=True,
+                                           progress=not args.no_progress), "train", out)
+    if not args.out:
+        print("chpo train: --out DIR is required (or --resume DIR)", file=sys.stderr)
+        return 2
+    try:
+        config = _config_from_args(args)
+    except ValueError as err:
+        print(f"chpo train: {err}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    return _run_training(lambda: train(config, out, progress=not args.no_progress,
+                                       overwrite=args.overwrite), "train", out)
+
+
+_CONFIG_FIELDS = frozenset(f.name for f in dataclasses.fields(TrainConfig)) - {"extra"}
+
+
+def _run_training(run: Any, command: str, out: Path) -> int:
+    """``run()``, with the run folder's refusals (exit 2) and damaged files (exit 1)
+    reported as one line instead of a traceback."""
+    from chpo_core.checkpoint import CheckpointError
+    from chpo_core.training import ProgressError, RunFolderError
+
+    try:
+        result = run()
+    except RunFolderError as err:
+        print(f"chpo {command}: {err}", file=sys.stderr)
+        return 2
+    except (CheckpointError, ProgressError) as err:
+        print(f"chpo {command}: {err}", file=sys.stderr)
+        return 1
     if "eval" in result:
         _print_eval(result["eval"])
     print(f"run folder: {out}")
@@ -100,15 +137,36 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
+    from chpo_core.checkpoint import CheckpointError
+
+    if args.episodes < 1:
+        print(f"chpo eval: --episodes must be >= 1, got {args.episodes}", file=sys.stderr)
+        return 2
+    if args.seed < 0:
+        print(f"chpo eval: --seed must be >= 0, got {args.seed}", file=sys.stderr)
+        return 2
+    try:
+        return _evaluate_run(args)
+    except CheckpointError as err:
+        print(f"chpo eval: {err}", file=sys.stderr)
+        return 1
+
+
+def _evaluate_run(args: argparse.Namespace) -> int:
     from chpo_core.algos import load_actor
-    from chpo_core.checkpoint import load_checkpoint
+    from chpo_core.checkpoint import CheckpointError, load_checkpoint, write_atomic
     from chpo_core.config import TrainConfig
     from chpo_core.evaluation import evaluate
     from chpo_core.tasks import make_task
 
-    state = load_checkpoint(Path(args.run) / "checkpoint.pt")
-    config = TrainConfig.from_dict(state["config"])
-    model = load_actor(state)
+    path = Path(args.run) / "checkpoint.pt"
+    state = load_checkpoint(path)
+    try:
+        config = TrainConfig.from_dict(state["config"])
+        model = load_actor(state)
+    except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as err:
+        raise CheckpointError(str(path), f"does not make a policy: {type(err).__name__}: "
+                                         f"{err}") from None
     task = make_task(config.task, **config.task_kwargs())
     summary, batch = evaluate(model, task, args.episodes, seed=args.seed,
                               stochastic=args.stochastic, cost_limits=config.cost_limits,
@@ -116,8 +174,7 @@ def _eval(args: argparse.Namespace) -> int:
     summary.update(task=config.task, algo=config.algo, run=str(args.run))
     _print_eval(summary)
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(summary, indent=2))
+        write_atomic(args.json, json.dumps(summary, indent=2))
     if args.render:
         from chpo_core.render import plot_trajectory
 

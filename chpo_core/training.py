@@ -7,42 +7,158 @@
   cost estimate the switch used, the branch taken, the C/A ratio so far, losses, KL);
 * ``tb/``: the same scalars as TensorBoard events;
 * ``checkpoint.pt``: the latest resumable checkpoint (every ``checkpoint_every`` epochs and
-  at the end; ``torch.load(weights_only=True)``);
+  at the end; checksummed, ``torch.load(weights_only=True)``; :mod:`chpo_core.checkpoint`),
+  which also holds the ``progress.csv`` rows of its epochs;
 * ``eval.json``: the held-out evaluation of the final policy (:mod:`chpo_core.evaluation`);
 * ``curves.png``: reward and cost against env steps, with the cost limit drawn.
 
-``train(..., resume=True)`` continues from ``checkpoint.pt``: progress rows written after
-that checkpoint are dropped and recomputed, so a resumed run's rows and weights equal an
-uninterrupted run's (wall-clock columns aside).
+Every file is written atomically (a temporary file renamed over it), so a crash leaves the
+previous version or the new one, never a cut file.
+
+``train(config, out)`` refuses a folder that already holds a checkpoint (``RunFolderError``
+naming ``--resume``) unless ``overwrite=True``: starting again would replace the run.
+
+``train(..., resume=True)`` continues from ``checkpoint.pt``, with the configuration of
+``config.json`` (which may be edited to extend the budget; the checkpoint's own if the file
+is missing). ``progress.csv`` is rebuilt from the rows the checkpoint holds, so after a
+resume it holds exactly epochs ``1..N`` of the checkpoint, however the file was emptied, cut
+or lost meanwhile (a :class:`RepairWarning` says so when the file did not already hold
+them); rows written after the checkpoint are dropped and recomputed, so a resumed run's rows
+and weights equal an uninterrupted run's (wall-clock columns aside). A checkpoint from
+before it held rows needs ``progress.csv`` itself: a file missing any of epochs ``1..N``, or
+with a cut or damaged row among them, is refused with a :class:`ProgressError` naming the
+file and the epochs, rather than resumed without them.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
+import os
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
 from chpo_core.algos import make_algorithm
-from chpo_core.checkpoint import load_checkpoint, save_checkpoint
+from chpo_core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, write_atomic
 from chpo_core.config import TrainConfig
 from chpo_core.evaluation import evaluate
 
 TIME_COLUMNS = ("time/elapsed", "time/steps_per_second", "time/rollout_s", "time/update_s")
 """Wall-clock columns (the only ones that differ between identical runs)."""
 
+CHECKPOINT_NAME = "checkpoint.pt"
+PROGRESS_NAME = "progress.csv"
+CONFIG_NAME = "config.json"
+
+
+class RunFolderError(ValueError):
+    """A run folder that cannot be used as asked (names the folder, file and flag)."""
+
+
+class ProgressError(ValueError):
+    """A ``progress.csv`` that does not hold the epochs a resume needs (names the file)."""
+
+
+class RepairWarning(UserWarning):
+    """A run-folder file was rebuilt from the checkpoint on resume."""
+
+
+def _cell(value: Any) -> str:
+    """A ``progress.csv`` cell as the csv module writes it."""
+    return "" if value is None else str(value)
+
+
+def _render(columns: list[str], rows: list[dict[str, str]]) -> str:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=columns)
+    writer.writeheader()
+    writer.writerows(rows)
+    return buffer.getvalue()
+
+
+def read_progress(path: Path, keep_epochs: int, first_epoch: int | None = None
+                  ) -> tuple[list[str], list[dict[str, str]]]:
+    """The columns and the rows of epochs ``<= keep_epochs`` of a ``progress.csv``.
+
+    Rows after ``keep_epochs`` are dropped (they are recomputed), cut or not. The rows kept
+    must be whole and their epochs contiguous, ending at ``keep_epochs`` and starting at
+    ``first_epoch`` (``None``: wherever the file starts, for a learner continuing another
+    folder's checkpoint); else :class:`ProgressError`.
+    """
+    def refuse(problem: str) -> ProgressError:
+        return ProgressError(f"{path} {problem}; the checkpoint is at epoch {keep_epochs}. "
+                             "Restore the file from a copy, or start the run again: "
+                             "resuming would lose those epochs' rows")
+
+    try:
+        text = None
+        if path.exists():
+            with open(path, newline="") as f:
+                text = f.read()
+    except (OSError, UnicodeDecodeError) as err:
+        raise refuse(f"cannot be read as text ({err})") from None
+    if text is None:
+        if first_epoch is not None and keep_epochs >= first_epoch:
+            raise refuse(f"is missing: it should hold epochs {first_epoch}..{keep_epochs}")
+        return [], []
+    lines = list(csv.reader(io.StringIO(text)))
+    columns = lines[0] if lines else []
+    if lines and "epoch" not in columns:
+        raise refuse(f"has no 'epoch' column (its first line: {text[:60]!r})")
+    rows: list[dict[str, str]] = []
+    # A file cut mid-row lacks its final line end: its last line is incomplete.
+    cut_last = bool(text) and not text.endswith("\n")
+    for number, cells in enumerate(lines[1:], start=2):
+        if not cells:
+            continue
+        epoch_text = cells[columns.index("epoch")] if len(cells) > columns.index("epoch") else ""
+        epoch = int(epoch_text) if epoch_text.isdigit() else None
+        if epoch is not None and epoch > keep_epochs:
+            continue  # after the checkpoint: recomputed
+        whole = len(cells) == len(columns) and not (cut_last and number == len(lines))
+        if epoch is None or not whole:
+            raise refuse(f"has a cut or damaged row at line {number} ({len(cells)} of "
+                         f"{len(columns)} cells{', no line end' if cut_last else ''})")
+        rows.append(dict(zip(columns, cells, strict=True)))
+    epochs = [int(r["epoch"]) for r in rows]
+    start = first_epoch if first_epoch is not None else (epochs[0] if epochs else keep_epochs + 1)
+    if epochs != list(range(start, keep_epochs + 1)):
+        have = f"epochs {epochs[0]}..{epochs[-1]} ({len(epochs)} rows)" if epochs else "no rows"
+        raise refuse(f"holds {have} of the epochs {start}..{keep_epochs} it should hold "
+                     "(emptied, cut or edited)")
+    return columns, rows
+
 
 class ProgressLog:
-    """``progress.csv`` plus TensorBoard; rows after ``keep_epochs`` are dropped on resume."""
+    """``progress.csv`` plus TensorBoard.
 
-    def __init__(self, out: Path, keep_epochs: int | None = None, tensorboard: bool = True):
-        self.path = out / "progress.csv"
-        self.rows: list[dict[str, Any]] = []
-        if keep_epochs is not None and self.path.exists():
-            with open(self.path, newline="") as f:
-                self.rows = [r for r in csv.DictReader(f) if int(r["epoch"]) <= keep_epochs]
+    ``keep_epochs`` (a resume) keeps the rows of epochs up to it: ``saved`` (a checkpoint's
+    :meth:`state_dict`) gives them, else they are read from the file
+    (:func:`read_progress`, from ``first_epoch``). The file is rewritten atomically on every
+    row.
+    """
+
+    def __init__(self, out: Path, keep_epochs: int | None = None, tensorboard: bool = True,
+                 saved: dict[str, Any] | None = None, first_epoch: int | None = None):
+        self.path = out / PROGRESS_NAME
+        self.columns: list[str] = []
+        self.rows: list[dict[str, str]] = []
+        """The rows as written (cells are strings)."""
+        if saved is not None:
+            self.columns, self.rows = _saved_rows(saved, keep_epochs or 0, self.path)
+            text = _render(self.columns, self.rows) if self.rows else ""
+            on_disk = self.path.read_bytes() if self.path.is_file() else b""
+            if not on_disk.startswith(text.encode()):
+                warnings.warn(f"{self.path} did not hold the checkpoint's epochs 1.."
+                              f"{keep_epochs} (emptied, cut or edited): rebuilt from the "
+                              "rows the checkpoint holds", RepairWarning, stacklevel=2)
+            write_atomic(self.path, text)
+        elif keep_epochs:
+            self.columns, self.rows = read_progress(self.path, keep_epochs, first_epoch)
         self.writer = None
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
@@ -50,12 +166,10 @@ class ProgressLog:
             self.writer = SummaryWriter(str(out / "tb"), purge_step=keep_epochs)
 
     def append(self, row: dict[str, Any]) -> None:
-        self.rows.append(row)
-        fields = list(self.rows[0].keys())
-        with open(self.path, "w", newline="") as f:  # rewritten whole: tiny, and crash-safe
-            writer = csv.DictWriter(f, fieldnames=fields)
-            writer.writeheader()
-            writer.writerows(self.rows)
+        if not self.columns:
+            self.columns = list(row)
+        self.rows.append({k: _cell(v) for k, v in row.items()})
+        write_atomic(self.path, _render(self.columns, self.rows))
         if self.writer is not None:
             for key, value in row.items():
                 if isinstance(value, (int, float)) and key not in ("epoch", "global_step"):
@@ -65,42 +179,105 @@ class ProgressLog:
                                        float(row["switch/branch"] == "cost"), row["global_step"])
             self.writer.flush()
 
+    def state_dict(self) -> dict[str, Any]:
+        """The rows, for a checkpoint (plain strings: loads with ``weights_only=True``)."""
+        return {"columns": list(self.columns),
+                "rows": [[r.get(c, "") for c in self.columns] for r in self.rows]}
+
     def close(self) -> None:
         if self.writer is not None:
             self.writer.close()
 
 
+def _saved_rows(saved: Any, keep_epochs: int, path: Path
+                ) -> tuple[list[str], list[dict[str, str]]]:
+    """A checkpoint's progress rows, checked: epochs 1..keep_epochs, whole."""
+    try:
+        columns = [str(c) for c in saved["columns"]]
+        rows = [dict(zip(columns, map(str, r), strict=True)) for r in saved["rows"]]
+        epochs = [int(r["epoch"]) for r in rows]
+    except (KeyError, TypeError, ValueError) as err:
+        raise ProgressError(f"the checkpoint's rows for {path} are unreadable: {err!r}"
+                            ) from None
+    if epochs != list(range(1, keep_epochs + 1)):
+        raise ProgressError(f"the checkpoint at epoch {keep_epochs} holds the rows of epochs "
+                            f"{epochs[:1]}..{epochs[-1:]} for {path}, not 1..{keep_epochs}")
+    return columns, rows
+
+
+def _resumed_config(out: Path, state: dict[str, Any]) -> TrainConfig:
+    """``config.json``'s configuration (edited or not), else the checkpoint's."""
+    path = out / CONFIG_NAME
+    if not path.exists():
+        warnings.warn(f"{path} is missing: resuming with the checkpoint's configuration, "
+                      "written back to it", RepairWarning, stacklevel=3)
+        data = state["config"]
+    else:
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise RunFolderError(f"{path} is not readable JSON ({err}); restore it, or delete "
+                                 "it to resume with the checkpoint's configuration") from None
+        if not isinstance(data, dict):
+            raise RunFolderError(f"{path} holds a {type(data).__name__}, not a configuration "
+                                 "object; restore it, or delete it to resume with the "
+                                 "checkpoint's configuration")
+    try:
+        return TrainConfig.from_dict(data)
+    except (TypeError, ValueError) as err:
+        raise RunFolderError(f"{path}: {err}") from None
+
+
 def train(config: TrainConfig | None, out: str | Path, resume: bool = False,
           progress: bool = True, max_epochs: int | None = None,
-          evaluate_at_end: bool = True, tensorboard: bool = True) -> dict[str, Any]:
+          evaluate_at_end: bool = True, tensorboard: bool = True,
+          overwrite: bool = False) -> dict[str, Any]:
     """Train (or resume) a run in ``out``; returns ``{"row": last row, "eval": summary}``.
 
     ``max_epochs`` stops early after that many epochs in total (to test resume).
+    ``overwrite`` starts a new run in a folder that holds a checkpoint (else refused).
     """
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise RunFolderError(f"run folder {out} is a file, not a folder")
+    checkpoint = out / CHECKPOINT_NAME
+    state: dict[str, Any] | None = None
     if resume:
-        config = TrainConfig.from_dict(json.loads((out / "config.json").read_text()))
+        if not checkpoint.exists():
+            raise RunFolderError(f"nothing to resume: {checkpoint} does not exist (start a "
+                                 f"run there with `chpo train --out {out}`)")
+        state = load_checkpoint(checkpoint)
+        config = _resumed_config(out, state)
     elif config is None:
         raise ValueError("config is required unless resume=True")
+    elif checkpoint.exists() and not overwrite:
+        raise RunFolderError(f"{out} already holds a run ({checkpoint}): continue it with "
+                             f"`chpo train --resume {out}` (train(..., resume=True)), or start "
+                             "again from epoch 0 with --overwrite (overwrite=True)")
     assert config is not None
     algo = make_algorithm(config)
     cfg = algo.config
-    keep = None
-    if resume:
-        state = load_checkpoint(out / "checkpoint.pt")
-        algo.load_state_dict(state)
-        keep = algo.epoch
+    if state is not None:
+        try:
+            algo.load_state_dict(state)
+        except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as err:
+            raise CheckpointError(str(checkpoint), f"does not fit the run's configuration "
+                                  f"({out / CONFIG_NAME}): {type(err).__name__}: {err}"
+                                  ) from None
+        log = ProgressLog(out, keep_epochs=algo.epoch, tensorboard=tensorboard,
+                          saved=state.get("progress"), first_epoch=1)
     else:
         out.mkdir(parents=True, exist_ok=True)
-        (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
-    log = ProgressLog(out, keep_epochs=keep if resume else 0, tensorboard=tensorboard)
+        log = ProgressLog(out, keep_epochs=0, tensorboard=tensorboard)
+    if state is None or not (out / CONFIG_NAME).exists():
+        write_atomic(out / CONFIG_NAME, json.dumps(cfg.to_dict(), indent=2))
     assert cfg.total_steps is not None
     total_epochs = math.ceil(cfg.total_steps / cfg.steps_per_epoch)
     if max_epochs is not None:
         total_epochs = min(total_epochs, max_epochs)
     bar = _progress_bar(progress, total_epochs * cfg.steps_per_epoch, algo.global_step)
     started = time.perf_counter()
-    elapsed_before = float(log.rows[-1]["time/elapsed"]) if log.rows else 0.0
+    elapsed_before = _elapsed(log)
     row: dict[str, Any] = {}
     try:
         while algo.epoch < total_epochs:
@@ -113,7 +290,8 @@ def train(config: TrainConfig | None, out: str | Path, resume: bool = False,
                 bar.update(cfg.steps_per_epoch)
                 bar.set_postfix(_bar_fields(row))
             if algo.epoch % cfg.checkpoint_every == 0 or algo.epoch == total_epochs:
-                save_checkpoint(algo.state_dict(), out / "checkpoint.pt")
+                save_checkpoint({**algo.state_dict(), "progress": log.state_dict()},
+                                checkpoint)
     finally:
         if bar is not None:
             bar.close()
@@ -124,13 +302,26 @@ def train(config: TrainConfig | None, out: str | Path, resume: bool = False,
                               cost_limits=cfg.cost_limits)
         summary.update(train_seconds=row.get("time/elapsed"), env_steps=algo.global_step,
                        ca_ratio=row.get("switch/ca_ratio"), algo=cfg.algo, task=cfg.task)
-        (out / "eval.json").write_text(json.dumps(summary, indent=2))
+        write_atomic(out / "eval.json", json.dumps(summary, indent=2))
         result["eval"] = summary
         from chpo_core.plots import plot_curves
 
-        plot_curves(out / "progress.csv", out / "curves.png", cfg.cost_limits,
+        # Drawn to a temporary name (matplotlib picks the format from the suffix), renamed.
+        tmp = out / ".curves.tmp.png"
+        plot_curves(out / PROGRESS_NAME, tmp, cfg.cost_limits,
                     title=f"{cfg.algo.upper()} on {cfg.task}, seed {cfg.seed}")
+        os.replace(tmp, out / "curves.png")
     return result
+
+
+def _elapsed(log: ProgressLog) -> float:
+    """Wall time of the epochs kept (the resumed run's clock continues from it)."""
+    if not log.rows:
+        return 0.0
+    try:
+        return float(log.rows[-1].get("time/elapsed", ""))
+    except ValueError:
+        return 0.0  # a wall-clock cell only: the run itself does not depend on it
 
 
 def _bar_fields(row: dict[str, Any]) -> dict[str, str]:
