@@ -11,6 +11,9 @@ import ast
 import dataclasses
 import inspect
 import math
+import numbers
+import types
+import typing
 from dataclasses import dataclass, field
 from functools import cache
 from itertools import pairwise
@@ -318,14 +321,27 @@ class TrainConfig:
     """Free-form notes saved with the run (not used by training)."""
 
     def __post_init__(self) -> None:
+        # Types first, so that every check below compares numbers (a config_json may hold
+        # "3" or true where a count belongs), and no float field is inf or NaN.
+        _check_field_types(self)
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0 (env i is seeded 1000 * seed + i), got "
+                             f"{self.seed}")
         if self.task not in TASK_NAMES:
             raise ValueError(f"task must be one of {TASK_NAMES}, got {self.task!r}")
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
         limits = self.cost_limits
-        if isinstance(limits, (int, float)):
+        if isinstance(limits, (int, float, str, bytes)) or not isinstance(
+                limits, typing.Iterable):
             raise ValueError(
                 f"cost_limits must be a sequence (one per cost signal), got {limits!r}")
+        limits = tuple(limits)
+        if not limits:
+            raise ValueError("cost_limits must have one limit per cost signal, got none")
+        for c in limits:
+            if not _is_real(c):
+                raise ValueError(f"cost_limits must be numbers, got {c!r} in {limits!r}")
         object.__setattr__(self, "cost_limits", tuple(float(c) for c in limits))
         if any(c < 0 or not math.isfinite(c) for c in self.cost_limits):
             raise ValueError(f"cost_limits must be finite and >= 0, got {self.cost_limits}")
@@ -461,6 +477,51 @@ class TrainConfig:
         if "cost_limits" in d:
             d["cost_limits"] = tuple(d["cost_limits"])
         return cls(**d)
+
+
+def _is_real(value: Any) -> bool:
+    """A real number (``bool`` is not one here: ``True`` for a rate is a mistake)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+@cache
+def _field_kinds() -> dict[str, tuple[type, bool]]:
+    """``{field: (float | int | str | bool, None allowed)}`` of TrainConfig's scalar
+    fields (from the annotations)."""
+    kinds: dict[str, tuple[type, bool]] = {}
+    for name, hint in typing.get_type_hints(TrainConfig).items():
+        args = typing.get_args(hint)
+        optional = isinstance(hint, types.UnionType) and type(None) in args
+        base = next((a for a in args if a is not type(None)), hint) if optional else hint
+        if base in (float, int, str, bool):
+            kinds[name] = (base, optional)
+    return kinds
+
+
+def _check_field_types(cfg: TrainConfig) -> None:
+    """``ValueError`` naming the field and the value for a value of the wrong type, and for
+    a float field that is not finite (``--learning-rate inf``, ``--log-std-init nan``)."""
+    for name, (kind, optional) in _field_kinds().items():
+        value = getattr(cfg, name)
+        if value is None:
+            if not optional:
+                raise ValueError(f"{name} must be set (a {kind.__name__}), got None")
+            continue
+        if kind is float:
+            if not _is_real(value):
+                raise ValueError(f"{name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ValueError(f"{name} must be finite, got {value!r}")
+        elif kind is int:
+            if not isinstance(value, numbers.Integral) or isinstance(value, bool):
+                raise ValueError(f"{name} must be an integer, got {value!r}")
+        elif kind is bool:
+            if not isinstance(value, bool):
+                raise ValueError(f"{name} must be true or false, got {value!r}")
+        elif not isinstance(value, str):
+            raise ValueError(f"{name} must be a string, got {value!r}")
+    if not isinstance(cfg.extra, dict):
+        raise ValueError(f"extra must be a dict, got {cfg.extra!r}")
 
 
 @cache

@@ -22,6 +22,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from chpo_core.tasks import TASKS, HybridTask, HybridVectorEnv
+from chpo_core.tasks.base import real_params
 
 RENDER_FPS = 20
 
@@ -43,7 +44,7 @@ def _single_action(action: Any, num_params: int) -> tuple[np.ndarray, np.ndarray
     k, p = action
     if np.ndim(k) != 0:
         raise ValueError(f"action field 'k' must be a scalar, got shape {np.shape(k)}")
-    p_arr = np.asarray(p, dtype=np.float64)
+    p_arr = real_params(p)
     if p_arr.shape != (num_params,):
         raise ValueError(f"action field 'p' must have shape ({num_params},), got {p_arr.shape}")
     return np.asarray([k]), p_arr[None, :]

@@ -105,14 +105,28 @@ class HybridTask(Generic[StateT]):
         raise NotImplementedError  # pragma: no cover - interface
 
 
+REAL_KINDS = "fiu"
+"""numpy dtype kinds of real numbers: float, signed and unsigned integer."""
+
+
+def real_params(p: Any) -> np.ndarray:
+    """``p`` as float64, refusing what is not real numbers: complex values (whose imaginary
+    part a cast would drop with only a warning), booleans, strings and objects."""
+    arr = np.asarray(p)
+    if arr.dtype.kind not in REAL_KINDS:
+        raise ValueError(f"action field 'p' must be real numbers, got dtype {arr.dtype}")
+    return arr.astype(np.float64, copy=False)
+
+
 def validate_action(
     k: Any, p: Any, num_envs: int, num_discrete: int, num_params: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Check a batch of hybrid actions and return ``(k int64 (N,), p float64 (N, P) clipped)``.
 
     Raises ``ValueError`` naming the field (``k`` or ``p``), the env index and the value for a
-    wrong shape, a non-integer or out-of-range ``k``, or a NaN/inf in ``p``. Finite values of
-    ``p`` outside ``[-1, 1]`` are clipped, as the reference's ``act_scale`` wrapper does.
+    wrong shape, a non-integer or out-of-range ``k``, a ``p`` that is not real numbers
+    (:func:`real_params`), or a NaN/inf in ``p``. Finite values of ``p`` outside ``[-1, 1]``
+    are clipped, as the reference's ``act_scale`` wrapper does.
     """
     k_arr = np.asarray(k)
     if k_arr.shape != (num_envs,):
@@ -133,7 +147,7 @@ def validate_action(
         raise ValueError(
             f"action field 'k' must be in [0, {num_discrete}), got {k_int[i]} (env {i})"
         )
-    p_arr = np.asarray(p, dtype=np.float64)
+    p_arr = real_params(p)
     if p_arr.shape != (num_envs, num_params):
         raise ValueError(
             f"action field 'p' must have shape ({num_envs}, {num_params}), got {p_arr.shape}"
