@@ -25,6 +25,9 @@ builds from the same seed) once its transition subscription has matched
 ``wait_for_transition_publishers`` publishers: a policy in train mode answers nothing
 before that, so no transition is produced that the learner could miss. After
 ``total_steps`` (or ``max_epochs``) it exits (``exit_when_done``).
+
+Without ``resume``, an ``out_dir`` that already holds a ``checkpoint.pt`` is refused (exit
+code 2, naming ``resume``) rather than overwritten from epoch 0.
 """
 
 from __future__ import annotations
@@ -189,6 +192,11 @@ class LearnerNode(ChpoNode):
         spec = self.algo.task.spec
         self.out = Path(cfg.out_dir) if cfg.out_dir else Path("runs") / time.strftime(
             f"ros_{self.train_cfg.task}_%Y%m%d_%H%M%S")
+        if not cfg.resume and (self.out / CHECKPOINT_NAME).exists():
+            # Starting at epoch 0 would overwrite the run (a restart with the first command).
+            raise ValueError(f"parameter resume: out_dir {str(self.out)!r} already holds "
+                             f"{CHECKPOINT_NAME}; continue it with -p resume:={self.out}, or "
+                             "give another out_dir")
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.json").write_text(json.dumps(self.train_cfg.to_dict(), indent=2))
         self.log = ProgressLog(self.out, keep_epochs=self.algo.epoch,

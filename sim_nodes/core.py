@@ -9,8 +9,9 @@ they are tested without ROS and without sleeping; the node only converts and del
 for the ``HybridAction`` with exactly ``(e, k)``.
 
 * Valid action -> one step, publish ``(e, k + 1)`` with that step's reward, costs and flags.
-* Same ids, bad content (wrong length, NaN/inf, ``k`` out of range) -> rejected: the task's
-  fallback action is applied at once, ``(e, k + 1)`` has ``fallback_applied`` and
+* Same ids, bad content (wrong length, NaN/inf, ``k`` out of range, a ``source`` that is
+  not one of the ``SOURCE_*`` constants) -> rejected: the task's fallback action is applied
+  at once, ``(e, k + 1)`` has ``fallback_applied`` and
   ``action_rejected``; ``stats.actions_rejected`` counts it, ``stats.last_rejection`` says why.
 * Ids of a step already taken (late, duplicate, older episode) -> ignored,
   ``stats.actions_stale``; ids that cannot be answered yet (a future step or episode) ->
@@ -30,6 +31,13 @@ fallback when the hold expires; its ``step`` then only measures (docs/robot_brid
 **Seeds**: an explicit ``reset(seed)`` seeds the env; later automatic resets continue its
 generator (as headless training does), or with ``seed_stride = S > 0`` re-seed episode ``j``
 with ``seed + j S`` (as headless evaluation does: each episode a fresh env seeded in turn).
+
+**Unknown sources** (both cores): an action whose ``source`` is not ``SOURCE_POLICY``,
+``SOURCE_FALLBACK`` or ``SOURCE_OPERATOR`` comes from a sender that does not follow the
+message definition (another version, a bug, a spoofer), so nothing vouches for its ``k`` and
+``p``: it is rejected like any bad content (fallback, ``action_rejected``,
+``stats.actions_rejected``, ``stats.last_rejection`` naming the value), not applied with a
+flag. A robot then never moves on a command of unknown origin.
 
 **Timing** (both cores): an action's *latency* is its arrival time minus the publication
 time of the observation it answers, which the node reports with :meth:`sent` just before it
@@ -52,7 +60,7 @@ from typing import Any
 
 import numpy as np
 
-from chpo_ros.conversions import ActionData, ObservationData
+from chpo_ros.conversions import SOURCES, ActionData, ObservationData
 from sim_nodes.backends import EnvBackend
 
 _PUBLISH_TIMES_KEPT = 64
@@ -184,6 +192,9 @@ class _CoreBase:
         return out
 
     def _check(self, action: ActionData) -> tuple[int, np.ndarray] | str:
+        if action.source not in SOURCES:
+            return (f"action field 'source' must be one of {SOURCES} (policy, fallback, "
+                    f"operator), got {action.source}")
         try:
             return self.backend.check_action(action.discrete, action.params)
         except ValueError as err:
