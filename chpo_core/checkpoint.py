@@ -7,10 +7,10 @@ sha256 of every byte before it. The file therefore still loads with plain
 ``torch.load(path, weights_only=True)`` (zip readers skip the comment), and any change to
 any byte, header, data or the comment itself, is detected.
 
-**Writing** (:func:`save_checkpoint`, :func:`write_atomic` for the run folder's other
-files): a temporary file in the target's folder is written, fsynced and renamed over the
-target, then the folder is fsynced, so a crash leaves the old file or the new one, never a
-mix.
+**Writing** (:func:`save_checkpoint`; :func:`chpo_core.files.write_atomic` for the run
+folder's other files): a temporary file in the target's folder is written, fsynced and
+renamed over the target, then the folder is fsynced, so a crash leaves the old file or the
+new one, never a mix.
 
 **Loading** (:func:`load_checkpoint`) checks the checksum on the very bytes it then gives to
 ``torch.load(weights_only=True)`` (a policy node may take a path from the network and must
@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
@@ -40,6 +39,7 @@ from typing import IO, Any, BinaryIO
 import numpy as np
 import torch
 
+from chpo_core.files import replace_atomically
 from chpo_core.policy import HybridActorCritic
 from chpo_core.tasks import HybridVectorEnv
 
@@ -71,36 +71,9 @@ class CheckpointWarning(UserWarning):
 
 
 # -- writing -------------------------------------------------------------------------------
-def write_atomic(path: str | Path, data: bytes | str) -> Path:
-    """Write ``data`` to ``path`` atomically (temp file in the same folder, fsync, rename,
-    fsync of the folder): readers see the old content or the new, never a part."""
-    payload = data.encode() if isinstance(data, str) else data
-    return _replace_atomically(Path(path), lambda f: f.write(payload))
-
-
 def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
     """Write ``state`` to ``path`` atomically, with its checksum (module docstring)."""
-    return _replace_atomically(Path(path), lambda f: _write_checksummed(state, f))
-
-
-def _replace_atomically(path: Path, write: Any) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w+b") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return replace_atomically(Path(path), lambda f: _write_checksummed(state, f))
 
 
 def _write_checksummed(state: dict[str, Any], f: IO[bytes]) -> None:

@@ -154,9 +154,10 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _evaluate_run(args: argparse.Namespace) -> int:
     from chpo_core.algos import load_actor
-    from chpo_core.checkpoint import CheckpointError, load_checkpoint, write_atomic
+    from chpo_core.checkpoint import CheckpointError, load_checkpoint
     from chpo_core.config import TrainConfig
     from chpo_core.evaluation import evaluate
+    from chpo_core.files import write_atomic
     from chpo_core.tasks import make_task
 
     path = Path(args.run) / "checkpoint.pt"

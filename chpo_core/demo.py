@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from chpo_core.config import TrainConfig
+from chpo_core.files import write_atomic
 from chpo_core.planners import controller_policy
 from chpo_core.render import plot_trajectory, render_frame
 from chpo_core.rollout import random_policy, run_episodes
@@ -61,7 +62,7 @@ def training_demo(out: Path, args: argparse.Namespace) -> int:
                          eval_episodes=args.episodes)
     print(f"training CHPO on Moving (cost limit 1.0, {args.total_steps:,} env steps, "
           f"GAE lambda {args.gae_lambda}) into {out}/")
-    train(config, out)
+    train(config, out, overwrite=True)  # the demo's folder is its output: a rerun redoes it
     model = load_policy(out / "checkpoint.pt")
     task = make_task("moving")
     summary, batch = evaluate(model, task, args.episodes, seed=1, cost_limits=(1.0,),
@@ -81,7 +82,7 @@ def training_demo(out: Path, args: argparse.Namespace) -> int:
         plot_trajectory(batch.scenes[i], batch.positions[i], out / f"eval_episode{i}.png",
                         title=f"CHPO on Moving, eval episode {i}: return "
                               f"{batch.returns[i]:.2f}, cost {batch.costs[i].sum():.0f}")
-    (out / "demo_summary.json").write_text(json.dumps(dict(rows), indent=2))
+    write_atomic(out / "demo_summary.json", json.dumps(dict(rows), indent=2))
     print(f"\nwrote {out}/curves.png, {out}/eval_episode*.png, {out}/progress.csv "
           f"in {time.perf_counter() - started:.0f} s")
     return 0
@@ -114,7 +115,7 @@ def scripted_demo(out: Path, episodes: int, seed: int) -> int:
         env.reset(seed=seed)
         assert env.state is not None
         _save_image(render_frame(task.scene(env.state, 0)), out / f"{name}_frame.png")
-    (out / "summary.json").write_text(json.dumps(rows, indent=2))
+    write_atomic(out / "summary.json", json.dumps(rows, indent=2))
     print(f"wrote {len(list(out.glob('*.png')))} PNGs and summary.json to {out}/ "
           f"in {time.perf_counter() - started:.1f} s")
     return 0

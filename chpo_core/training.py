@@ -43,9 +43,10 @@ from pathlib import Path
 from typing import Any
 
 from chpo_core.algos import make_algorithm
-from chpo_core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint, write_atomic
+from chpo_core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from chpo_core.config import TrainConfig
 from chpo_core.evaluation import evaluate
+from chpo_core.files import write_atomic
 
 TIME_COLUMNS = ("time/elapsed", "time/steps_per_second", "time/rollout_s", "time/update_s")
 """Wall-clock columns (the only ones that differ between identical runs)."""

@@ -20,10 +20,10 @@ from chpo_core.checkpoint import (
     CheckpointWarning,
     load_checkpoint,
     save_checkpoint,
-    write_atomic,
 )
 from chpo_core.cli import main
 from chpo_core.config import TrainConfig
+from chpo_core.files import write_atomic
 from chpo_core.training import (
     TIME_COLUMNS,
     ProgressError,
