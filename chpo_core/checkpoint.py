@@ -243,11 +243,23 @@ def check_structure(state: Any, name: str) -> None:
 
 
 def load_policy(path_or_state: str | Path | dict[str, Any]) -> HybridActorCritic:
-    """The actor-critic of a checkpoint, in eval mode."""
-    state = (path_or_state if isinstance(path_or_state, dict)
-             else load_checkpoint(path_or_state))
-    model = HybridActorCritic.from_architecture(state["architecture"])
-    model.load_state_dict(state["model"])
+    """The actor-critic of a checkpoint, in eval mode (``CheckpointError`` if its weights do
+    not make the network its ``architecture`` describes)."""
+    if isinstance(path_or_state, dict):
+        return policy_of(path_or_state)
+    return policy_of(load_checkpoint(path_or_state), str(path_or_state))
+
+
+def policy_of(state: dict[str, Any], name: str = "<state>") -> HybridActorCritic:
+    """The actor-critic of a loaded checkpoint, in eval mode; ``CheckpointError`` naming
+    what does not fit (a foreign ``architecture``, weights of other shapes or names)."""
+    try:
+        model = HybridActorCritic.from_architecture(state["architecture"])
+        model.load_state_dict(state["model"])
+    except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as err:
+        what = " ".join(str(err).split())[:300]  # torch lists the mismatches on later lines
+        raise CheckpointError(name, "its weights do not make the network of its "
+                                    f"architecture ({type(err).__name__}: {what})") from None
     model.eval()
     return model
 

@@ -165,9 +165,11 @@ def _evaluate_run(args: argparse.Namespace) -> int:
     try:
         config = TrainConfig.from_dict(state["config"])
         model = load_actor(state)
+    except CheckpointError as err:  # from the actor's own load, which does not know the path
+        raise CheckpointError(str(path), err.problem) from None
     except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as err:
         raise CheckpointError(str(path), f"does not make a policy: {type(err).__name__}: "
-                                         f"{err}") from None
+                                         f"{' '.join(str(err).split())[:300]}") from None
     task = make_task(config.task, **config.task_kwargs())
     summary, batch = evaluate(model, task, args.episodes, seed=args.seed,
                               stochastic=args.stochastic, cost_limits=config.cost_limits,

@@ -8,7 +8,7 @@ itself survives a power cut.
 from __future__ import annotations
 
 import os
-import tempfile
+import secrets
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
@@ -26,7 +26,10 @@ def replace_atomically(path: Path, write: Callable[[IO[bytes]], Any]) -> Path:
     ``w+b``, so the writer may read back what it wrote); ``path`` is untouched if it
     raises."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    # os.open with 0o666 gives the permissions a plain open() would (the umask applies;
+    # tempfile.mkstemp would make every run file owner-only).
+    tmp = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
+    fd = os.open(tmp, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(fd, "w+b") as f:
             write(f)
@@ -39,6 +42,6 @@ def replace_atomically(path: Path, write: Callable[[IO[bytes]], Any]) -> Path:
         finally:
             os.close(dir_fd)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
     return path

@@ -127,11 +127,31 @@ def read_progress(path: Path, keep_epochs: int, first_epoch: int | None = None
         rows.append(dict(zip(columns, cells, strict=True)))
     epochs = [int(r["epoch"]) for r in rows]
     start = first_epoch if first_epoch is not None else (epochs[0] if epochs else keep_epochs + 1)
-    if epochs != list(range(start, keep_epochs + 1)):
-        have = f"epochs {epochs[0]}..{epochs[-1]} ({len(epochs)} rows)" if epochs else "no rows"
-        raise refuse(f"holds {have} of the epochs {start}..{keep_epochs} it should hold "
-                     "(emptied, cut or edited)")
+    expected = list(range(start, keep_epochs + 1))
+    if epochs != expected:
+        raise refuse(f"does not hold epochs {start}..{keep_epochs} once each, in order "
+                     f"({_epoch_problems(epochs, expected)}; emptied, cut or edited)")
     return columns, rows
+
+
+def _epoch_problems(epochs: list[int], expected: list[int]) -> str:
+    """What is wrong with a list of row epochs, briefly (a run may have 600 epochs)."""
+    def few(values: list[int]) -> str:
+        return ", ".join(map(str, values[:5])) + (f" and {len(values) - 5} more"
+                                                   if len(values) > 5 else "")
+
+    if not epochs:
+        return "no rows"
+    missing = sorted(set(expected) - set(epochs))
+    repeated = sorted({e for e in epochs if epochs.count(e) > 1})
+    parts = [f"{len(epochs)} rows"]
+    if missing:
+        parts.append(f"missing {few(missing)}")
+    if repeated:
+        parts.append(f"repeated {few(repeated)}")
+    if not missing and not repeated:
+        parts.append("out of order")
+    return ", ".join(parts)
 
 
 class ProgressLog:
@@ -220,9 +240,11 @@ def _resumed_config(out: Path, state: dict[str, Any]) -> TrainConfig:
             raise RunFolderError(f"{path} is not readable JSON ({err}); restore it, or delete "
                                  "it to resume with the checkpoint's configuration") from None
         if not isinstance(data, dict):
-            raise RunFolderError(f"{path} holds a {type(data).__name__}, not a configuration "
-                                 "object; restore it, or delete it to resume with the "
-                                 "checkpoint's configuration")
+            kind = {list: "an array", str: "a string", bool: "a boolean"}.get(
+                type(data), "a number" if isinstance(data, (int, float)) else "null")
+            raise RunFolderError(f"{path} holds {kind}, not a configuration object; restore "
+                                 "it, or delete it to resume with the checkpoint's "
+                                 "configuration")
     try:
         return TrainConfig.from_dict(data)
     except (TypeError, ValueError) as err:
@@ -262,8 +284,9 @@ def train(config: TrainConfig | None, out: str | Path, resume: bool = False,
         try:
             algo.load_state_dict(state)
         except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as err:
+            what = " ".join(str(err).split())[:300]  # torch lists mismatches on many lines
             raise CheckpointError(str(checkpoint), f"does not fit the run's configuration "
-                                  f"({out / CONFIG_NAME}): {type(err).__name__}: {err}"
+                                  f"({out / CONFIG_NAME}): {type(err).__name__}: {what}"
                                   ) from None
         log = ProgressLog(out, keep_epochs=algo.epoch, tensorboard=tensorboard,
                           saved=state.get("progress"), first_epoch=1)

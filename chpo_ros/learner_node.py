@@ -168,7 +168,12 @@ def load_resumed(algo: CHPO, state: dict[str, Any], path: str = "") -> None:
         raise ValueError(f"parameter resume: the network of {path!r} "
                          f"{state.get('architecture')} is not the one of this config "
                          f"{algo.model.architecture()}")
-    algo.load_state_dict({**state, "env": algo.state_dict()["env"]})
+    try:
+        algo.load_state_dict({**state, "env": algo.state_dict()["env"]})
+    except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as err:
+        raise ValueError(f"parameter resume: {path!r} does not load into this config's "
+                         f"learner: {type(err).__name__}: {' '.join(str(err).split())[:300]}"
+                         ) from None
 
 
 class LearnerNode(ChpoNode):

@@ -47,7 +47,7 @@ from chpo_msgs.msg import HybridAction, Observation, PolicyUpdate
 from chpo_msgs.msg import TaskSpec as TaskSpecMsg
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 
-from chpo_core.checkpoint import load_checkpoint, load_policy
+from chpo_core.checkpoint import load_checkpoint, load_policy, policy_of
 from chpo_core.config import TrainConfig
 from chpo_core.policy import HybridActorCritic
 from chpo_core.tasks import make_task
@@ -140,6 +140,7 @@ def verified_state(path: str, sha256: str) -> dict[str, Any]:
         raise ValueError(f"cannot load {path!r} with weights_only=True: {err}") from None
     if not isinstance(state, dict) or "model" not in state or "architecture" not in state:
         raise ValueError(f"{path!r} is not a CHPO checkpoint (no model / architecture)")
+    policy_of(state, repr(path))  # weights that fit no network would fail in the swap
     return state
 
 

@@ -19,6 +19,7 @@ from chpo_core.checkpoint import (
     CheckpointError,
     CheckpointWarning,
     load_checkpoint,
+    load_policy,
     save_checkpoint,
 )
 from chpo_core.cli import main
@@ -297,7 +298,7 @@ def test_read_progress_drops_rows_after_the_checkpoint_even_cut(tmp_path) -> Non
     path.write_text("epoch,x\r\n21,a\r\n22,b\r\n")
     assert len(read_progress(path, 22)[1]) == 2
     assert read_progress(path, 20)[1] == []
-    with pytest.raises(ProgressError, match=r"epochs 21\.\.22"):
+    with pytest.raises(ProgressError, match=r"epochs 21\.\.23 once each.*missing 23"):
         read_progress(path, 23)
 
 
@@ -372,3 +373,12 @@ def test_eval_refuses_zero_episodes_naming_the_flag(runs, capsys) -> None:
         assert "--episodes must be >= 1" in capsys.readouterr().err
     assert main(["eval", "--run", str(runs["cut"]), "--seed", "-1"]) == 2
     assert "--seed" in capsys.readouterr().err
+
+
+def test_weights_that_do_not_fit_their_architecture(tmp_path, checkpoint_bytes) -> None:
+    state = torch.load(io.BytesIO(checkpoint_bytes), weights_only=True)
+    state["model"] = {k: v[..., :1].clone() if v.ndim else v for k, v in state["model"].items()}
+    save_checkpoint(state, tmp_path / "checkpoint.pt")
+    with pytest.raises(CheckpointError, match=r"checkpoint\.pt: its weights do not make the "
+                                              r"network of its architecture \(RuntimeError"):
+        load_policy(tmp_path / "checkpoint.pt")

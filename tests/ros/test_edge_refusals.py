@@ -74,3 +74,14 @@ def test_a_learner_without_resume_refuses_a_folder_with_a_checkpoint(context, tm
         assert node.algo.epoch == 0
     finally:
         node.destroy_node()
+
+
+def test_a_resume_checkpoint_whose_weights_do_not_fit_names_the_parameter(tmp_path) -> None:
+    from chpo_ros.learner_node import load_resumed
+
+    algo = CHPO(TrainConfig(num_envs=1, rollout_steps=16, minibatch_size=16, torch_threads=1))
+    state = algo.state_dict()
+    state["model"] = {k: v[..., :1].clone() if v.ndim else v for k, v in state["model"].items()}
+    with pytest.raises(ValueError, match=r"parameter resume: 'x\.pt' does not load into this "
+                                         "config's learner: RuntimeError"):
+        load_resumed(algo, state, "x.pt")
