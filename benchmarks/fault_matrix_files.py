@@ -567,6 +567,7 @@ def overwrite_area(template: Path, tmp: Path) -> None:
     if not Path(learner).exists():
         print("  (learner case skipped: no chpo-learner)")
         return
+    SCRUB.insert(0, (learner, "chpo-learner"))
     env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
            "ROS_DOMAIN_ID": str(os.getpid() % 100 + 1),
            "ROS_LOG_DIR": tempfile.mkdtemp(prefix="fault-matrix-ros-log-"),
@@ -617,7 +618,9 @@ def markdown(command: str, seconds: float) -> str:
              "traceback, no advice to load with weights_only off), or a repair checked to be "
              "right (a resume whose progress.csv holds exactly epochs 1..6 with the "
              "checkpoint's rows 1..4 unchanged). The damaged run is a 6-epoch HardMove run "
-             "stopped at its epoch-4 checkpoint; RUN is its folder.", "",
+             "stopped at its epoch-4 checkpoint; RUN is its folder. The `chpo` commands run in "
+             "the script's process (`chpo_core.cli.main`, what the console script calls), "
+             "`chpo-learner` as its own process.", "",
              "| area | tried | handled |", "|---|---:|---:|"]
     for area, cases in areas.items():
         lines.append(f"| {area} | {len(cases)} | {sum(c.handled for c in cases)} |")
