@@ -29,6 +29,8 @@ before that, so no transition is produced that the learner could miss. After
 
 from __future__ import annotations
 
+import collections
+import copy
 import functools
 import json
 import math
@@ -40,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from chpo_msgs.msg import PolicyUpdate, Transition
+from chpo_msgs.msg import Observation, PolicyUpdate, Transition
 from chpo_msgs.msg import TaskSpec as TaskSpecMsg
 from rcl_interfaces.msg import SetParametersResult
 
@@ -56,15 +58,25 @@ from chpo_ros.conversions import (
     parse_task_spec,
 )
 from chpo_ros.params import declare_config, describe, option
-from chpo_ros.rollout_assembly import Rollout, RolloutAssembler, StallWatch
+from chpo_ros.rollout_assembly import (
+    Rollout,
+    RolloutAssembler,
+    StallWatch,
+    first_nonfinite,
+    stall_cause,
+)
 from chpo_ros.runtime import ChpoNode, main_for
 from chpo_ros.train_params import TrainParams, train_config, updated_config
+from chpo_ros.validation import InputSpec
 from chpo_ros.wire import decode_transition
 
 START_PERIOD_S = 0.05
 STALL_CHECK_PERIOD_S = 1.0
 EXIT_STALLED = 3
 START_GRACE_S = 0.3
+PROBE_S = 1.0
+"""How long a stalled env's observation topic is listened to, to tell a stuck recorder
+from a stuck sim."""
 CHECKPOINT_NAME = "checkpoint.pt"
 
 
@@ -127,6 +139,21 @@ def run_epoch(algo: CHPO, rollout: Rollout, rollout_seconds: float = float("nan"
                          rollout.truncated[t], rollout.final_obs[t])
     batch, stats = algo.finish_rollout(rollout.last_obs, rollout.episodes)
     return algo.learn(batch, stats, rollout_seconds), stats
+
+
+def guarded_epoch(algo: CHPO, rollout: Rollout, rollout_seconds: float = float("nan")
+                  ) -> tuple[dict[str, Any], dict[str, Any], str | None]:
+    """:func:`run_epoch`, but an update that leaves a NaN / inf in the network is undone:
+    the weights and the optimizer go back to before it (the counters, the epoch included,
+    move on, so the policy still gets a new version). Returns ``(row, stats, name of the
+    first non-finite tensor or None)``."""
+    before = (copy.deepcopy(algo.model.state_dict()), copy.deepcopy(algo.optimizer.state_dict()))
+    row, stats = run_epoch(algo, rollout, rollout_seconds)
+    bad = first_nonfinite(algo.model.state_dict())
+    if bad is not None:
+        algo.model.load_state_dict(before[0])
+        algo.optimizer.load_state_dict(before[1])
+    return row, stats, bad
 
 
 def resume_checkpoint(path: str) -> dict[str, Any]:
@@ -197,8 +224,11 @@ class LearnerNode(ChpoNode):
         assert tc.total_steps is not None and tc.rollout_steps is not None
         self.total_epochs = (cfg.max_epochs if cfg.max_epochs
                              else math.ceil(tc.total_steps / tc.steps_per_epoch))
-        self.assembler = RolloutAssembler(len(namespaces), tc.rollout_steps, spec.num_costs,
-                                          version=self.algo.epoch)
+        self.assembler = RolloutAssembler(
+            len(namespaces), tc.rollout_steps, spec.num_costs, version=self.algo.epoch,
+            inputs=InputSpec(spec.obs_dim, spec.num_costs, spec.num_discrete, spec.num_params),
+            env_names=list(self.env_index),
+            on_reject=lambda env, line: self.get_logger().warning(line))
         self.stall_watch = StallWatch(len(namespaces), cfg.stall_timeout)
         self.spec_ok: dict[str, bool | None] = dict.fromkeys(self.env_index)
         for ns in namespaces:
@@ -216,6 +246,15 @@ class LearnerNode(ChpoNode):
         self.started_at = 0.0
         self.collect_started = 0.0
         self.unknown_envs = 0
+        self.namespaces = namespaces
+        self.nonfinite_updates = 0
+        """Epochs whose update was undone because it made the weights non-finite."""
+        self.stall_reports: list[str] = []
+        self._since_usable: list[collections.Counter[str]] = [
+            collections.Counter() for _ in namespaces]
+        """Per env: how its transitions were classified since its last usable one."""
+        self._last_arrival = [0.0] * len(namespaces)
+        self._probes: dict[int, tuple[Any, list[int], float]] = {}
         self._matched_at: float | None = None
         self._start_timer = self.create_timer(START_PERIOD_S, self._try_start)
         if cfg.stats_period > 0:
@@ -294,10 +333,15 @@ class LearnerNode(ChpoNode):
             return
         if self.spec_ok[t.frame_id] is False or self.finished:
             return
+        self.assembler.now = self._last_arrival[env] = time.monotonic()
         kind = self.assembler.add(env, t)
         if kind == "used":
-            self.stall_watch.progress(env, time.monotonic())
-        elif kind == "stale":
+            self.stall_watch.progress(env, self.assembler.now)
+            self._since_usable[env].clear()
+            self._stop_probe(env)
+        else:
+            self._since_usable[env][kind] += 1
+        if kind == "stale":
             self.get_logger().info(
                 f"stale transition (version {t.policy_version} < "
                 f"{self.assembler.version}) not used", throttle_duration_sec=5.0)
@@ -310,7 +354,14 @@ class LearnerNode(ChpoNode):
             self._apply_config(self._pending_cfg)
         num_stale = self.assembler.epoch_stale
         rollout = self.assembler.take()
-        row, stats = run_epoch(self.algo, rollout, time.perf_counter() - self.collect_started)
+        row, stats, bad = guarded_epoch(self.algo, rollout,
+                                        time.perf_counter() - self.collect_started)
+        if bad is not None:
+            self.nonfinite_updates += 1
+            self.get_logger().error(
+                f"epoch {self.algo.epoch}: the update made {bad} non-finite; it is undone, "
+                f"version {self.algo.epoch} publishes the weights of the version before "
+                f"({self.nonfinite_updates} such epoch(s) so far)")
         elapsed = time.perf_counter() - self.started_at
         row["time/elapsed"] = elapsed
         row["time/steps_per_second"] = self.algo.global_step / max(elapsed, 1e-9)
@@ -319,6 +370,8 @@ class LearnerNode(ChpoNode):
         self._publish_version(row, stats, num_stale=num_stale)
         self.collect_started = time.perf_counter()
         self.stall_watch.epoch_started(time.monotonic())
+        for seen in self._since_usable:
+            seen.clear()
         self.get_logger().info(
             f"epoch {self.algo.epoch}/{self.total_epochs}: {row['switch/branch']} update, "
             f"reward {row['charts/episodic_return']:.3f}, cost estimate "
@@ -332,26 +385,54 @@ class LearnerNode(ChpoNode):
             return
         watch, now = self.stall_watch, time.monotonic()
         counts = self.assembler.counts()
-        stalled = [i for i in watch.stalled(counts, self.assembler.rollout_steps, now)
-                   if i not in watch.reported]
-        if not stalled:
+        steps = self.assembler.rollout_steps
+        stalled = [i for i in watch.stalled(counts, steps, now) if i not in watch.reported]
+        causes = [(i, cause) for i in stalled if (cause := self._stall_cause(i, now))]
+        if not causes:
             return
-        watch.reported.update(stalled)
+        watch.reported.update(i for i, _ in causes)
         names = list(self.env_index)
-        what = ", ".join(f"{names[i]} ({counts[i]}/{self.assembler.rollout_steps}, idle "
-                         f"{watch.idle_seconds(i, now):.0f} s)" for i in stalled)
-        head = f"epoch {self.algo.epoch + 1} stalled: no usable transition from {what}; "
+        what = "; ".join(f"{names[i]} ({counts[i]}/{steps}, idle "
+                         f"{watch.idle_seconds(i, now):.0f} s): {cause}" for i, cause in causes)
+        head = f"epoch {self.algo.epoch + 1} stalled: no usable transition from {what}. "
+        self.stall_reports.append(head)
         if self.cfg.exit_on_stall:
             self.get_logger().error(
-                f"{head}exiting (exit_on_stall). {self.out / CHECKPOINT_NAME} holds epoch "
+                f"{head}Exiting (exit_on_stall). {self.out / CHECKPOINT_NAME} holds epoch "
                 f"{self.algo.epoch}; resume:={self.out} continues from it with the envs given")
             self.exit_code = EXIT_STALLED
             self.finished = True
             return
         self.get_logger().error(
-            f"{head}waiting for it. Restart its sim or bridge (episode ids must continue, "
-            f"docs/robot_bridge.md), or stop and continue without it with "
-            f"resume:={self.out}")
+            f"{head}Waiting for it, or stop and continue without it with resume:={self.out}")
+
+    def _stall_cause(self, env: int, now: float) -> str | None:
+        """Why env ``env`` gives no usable transition (:func:`stall_cause`); None while its
+        observation topic is being probed (nothing at all arrived from it)."""
+        seen = self._since_usable[env]
+        if seen and now - self._last_arrival[env] < self.stall_watch.timeout:
+            return stall_cause(dict(seen))
+        probe = self._probes.get(env)
+        if probe is None:
+            count = [0]
+
+            def on_sample(sample: bytes) -> None:
+                count[0] += 1
+
+            topic = f"{self.namespaces[env].rstrip('/')}/{itf.OBSERVATION}"
+            sub = self.create_subscription(Observation, topic, on_sample, itf.CONTROL,
+                                           raw=True)
+            self._probes[env] = (sub, count, now)
+            return None
+        if now - probe[2] < PROBE_S:
+            return None
+        self._stop_probe(env)
+        return stall_cause({}, probe[1][0])
+
+    def _stop_probe(self, env: int) -> None:
+        probe = self._probes.pop(env, None)
+        if probe is not None:
+            self.destroy_subscription(probe[0])
 
     def _publish_version(self, row: dict[str, Any] | None, stats: dict[str, Any] | None = None,
                          num_stale: int = 0) -> None:
@@ -399,8 +480,10 @@ class LearnerNode(ChpoNode):
     def on_stop(self, spin: Callable[[float], None]) -> None:
         self.log.close()
         stats = self.assembler.stats.as_dict()
+        rejected = {r.env: r.as_dict() for r in self.assembler.rejections if r.total}
         self.get_logger().info(f"stopped after {self.algo.epoch} epoch(s): {stats}, "
-                               f"unknown env {self.unknown_envs}")
+                               f"unknown env {self.unknown_envs}"
+                               + (f", rejected {rejected}" if rejected else ""))
 
 
 def main(args: list[str] | None = None) -> int:

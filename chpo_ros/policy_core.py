@@ -42,6 +42,16 @@ next update waits for the stalled env (or its restart; the learner names it afte
 start of a graph may take long on a loaded machine; a partial batch there would make the
 whole run differ from headless). ``stall_timeout = 0`` waits forever.
 
+**Input checks** (:mod:`chpo_ros.validation`): :meth:`PolicyCore.admit` checks every
+observation against its env's :class:`~chpo_ros.validation.InputSpec` (``obs_dim``, the
+number of costs, finite reward and costs >= 0, finite ``obs`` or the ``nonfinite_obs``
+policy's clip) and its ids against the env's :class:`~chpo_ros.validation.IdWindow`. A
+rejected observation is not answered (the sim applies its fallback; the recorder, which
+applies the same checks, records no transition of that step), changes no state, and is
+counted in ``rejections[env]``; if it was the step after an answer, that answer makes no
+transition, so it is not counted as used (as a fallback step). ``on_reject(env, line)``
+gets a rate-limited log line.
+
 **Waiting for the learner** (``wait_for_update``): nothing is answered until the first
 update with a version >= the core's own arrives (the learner publishes its initial weights
 as soon as it listens to the recorder, so no transition is produced before it can be
@@ -52,6 +62,7 @@ time).
 from __future__ import annotations
 
 import collections
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any, NamedTuple
 
@@ -64,6 +75,14 @@ from chpo_core.networks import CONTINUOUS_ACTOR, DISCRETE_ACTOR
 from chpo_core.numpy_actor import ActorSample, NumpyActor, sample_rng
 from chpo_core.policy import HybridActorCritic
 from chpo_ros.conversions import SOURCE_POLICY, ActionData, ObservationData
+from chpo_ros.validation import (
+    IdWindow,
+    InputSpec,
+    Problem,
+    Rejections,
+    check_nonfinite_policy,
+    check_observation,
+)
 
 
 class ActBatch(NamedTuple):
@@ -180,6 +199,10 @@ class PolicyStats:
     updates: int = 0
     ignored_updates: int = 0
     """Updates whose version was not newer than the current one."""
+    rejected: int = 0
+    """Observations rejected by the input checks (per env and reason: ``rejections``)."""
+    resyncs: int = 0
+    """Times an env's ids came back to its stream after a stray jump (``IdWindow``)."""
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -261,7 +284,9 @@ class PolicyCore:
     def __init__(self, model: HybridActorCritic, num_envs: int, *, version: int = 0,
                  seed: int = 0, deterministic: bool = False, rollout_steps: int = 0,
                  batch_envs: bool = False, wait_for_update: bool = False,
-                 stall_timeout: float = 0.0, rollout_actor: str = "torch"):
+                 stall_timeout: float = 0.0, rollout_actor: str = "torch",
+                 nonfinite_obs: str = "reject", env_names: list[str] | None = None,
+                 on_reject: Callable[[int, str], None] | None = None):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if rollout_steps < 0:
@@ -299,6 +324,14 @@ class PolicyCore:
         self._last: list[tuple[int, int, int] | None] = [None] * num_envs
         """``(episode, step, version)`` of the env's last answer, until its outcome is known."""
         self._newest: list[tuple[int, int] | None] = [None] * num_envs
+        self.nonfinite_obs = check_nonfinite_policy(nonfinite_obs)
+        shape = InputSpec(model.obs_dim, model.num_costs, model.num_discrete, model.num_params)
+        self.inputs = [shape] * num_envs
+        """What each env's observations must match (:meth:`set_spec`)."""
+        names = env_names or [f"env {i}" for i in range(num_envs)]
+        self.rejections = [Rejections(name) for name in names]
+        self.windows = [IdWindow() for _ in range(num_envs)]
+        self._on_reject = on_reject or (lambda env, line: None)
 
     # -- state ---------------------------------------------------------------------------
     def held(self, env: int) -> bool:
@@ -315,25 +348,69 @@ class PolicyCore:
         return version > self.version or (not self.active and version == self.version)
 
     # -- inputs --------------------------------------------------------------------------
+    def set_spec(self, env: int, spec: InputSpec) -> None:
+        """The TaskSpec of env ``env`` (its shapes and ``obs_low`` / ``obs_high``)."""
+        self.inputs[env] = spec
+
     def observe(self, env: int, obs: ObservationData, now: float = 0.0
                 ) -> list[tuple[int, ActionData]]:
-        """A (checked) observation of env ``env`` at time ``now`` (seconds, monotonic; used
-        by ``stall_timeout``); returns the answers to publish now."""
+        """An observation of env ``env`` at time ``now`` (seconds, monotonic; used by
+        ``stall_timeout``): :meth:`admit`, then :meth:`answer`; returns the answers to
+        publish now."""
+        admitted = self.admit(env, obs, now)
+        return [] if admitted is None else self.answer(env, admitted, now)
+
+    def admit(self, env: int, obs: ObservationData, now: float = 0.0
+              ) -> ObservationData | None:
+        """The checked observation (``clip``: possibly clipped), or None if it is rejected
+        or old (module docstring, "Input checks")."""
         self.stats.observations += 1
+        checked = check_observation(obs, self.inputs[env], self.nonfinite_obs)
+        if isinstance(checked, Problem):
+            self.reject(env, checked, now, (obs.episode_id, obs.step_id))
+            last = self._last[env]
+            if last is not None and (obs.episode_id, obs.step_id) == (last[0], last[1] + 1):
+                self._unused(env, last)  # the recorder drops this step too
+            return None
         key = (int(obs.episode_id), int(obs.step_id))
-        newest = self._newest[env]
-        if newest is not None and key <= newest:
+        verdict = self.windows[env].check(key)
+        if verdict == "old":
             self.stats.old_observations += 1
-            return []
+            return None
+        if verdict == "far":
+            self.reject(env, Problem("ids_far", f"ids {key} are far ahead of the newest "
+                                      f"{self.windows[env].newest}"), now, key)
+            return None
+        if verdict == "resync":
+            self.stats.resyncs += 1
+        return checked
+
+    def reject(self, env: int, problem: Problem, now: float,
+               key: tuple[int, int] | None = None) -> None:
+        """Count (and maybe log) a rejected observation of env ``env``."""
+        self.stats.rejected += 1
+        what = "observation" if key is None else f"observation {key}"
+        line = self.rejections[env].add(problem, now, what)
+        if line is not None:
+            self._on_reject(env, line)
+
+    def _unused(self, env: int, last: tuple[int, int, int]) -> None:
+        if last[2] == self.version:
+            self.used[env] -= 1  # the sim did not apply it: no on-policy transition
+            self.stats.unused_answers += 1
+        self._last[env] = None
+
+    def answer(self, env: int, obs: ObservationData, now: float = 0.0
+               ) -> list[tuple[int, ActionData]]:
+        """An admitted observation of env ``env``; returns the answers to publish now."""
+        key = (int(obs.episode_id), int(obs.step_id))
         self._newest[env] = key
         self._absent.discard(env)
         last = self._last[env]
         if last is not None:
-            e, k, version = last
-            follows = key == (e, k + 1)
-            if (not follows or obs.fallback_applied) and version == self.version:
-                self.used[env] -= 1  # the sim did not apply it: no on-policy transition
-                self.stats.unused_answers += 1
+            e, k, _ = last
+            if key != (e, k + 1) or obs.fallback_applied:
+                self._unused(env, last)
             self._last[env] = None
         if obs.done:
             self.stats.terminal += 1

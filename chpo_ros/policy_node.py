@@ -61,6 +61,7 @@ from chpo_ros.params import declare_config, describe, option
 from chpo_ros.policy_core import EPISODES_KEPT, EpisodeLog, EpisodeMeter, NetworkShape, PolicyCore
 from chpo_ros.runtime import ChpoNode, main_for
 from chpo_ros.train_params import FixedTrainParams, train_config
+from chpo_ros.validation import NONFINITE_OBS, InputSpec, Problem
 from chpo_ros.wire import decode_observation, encode_action
 
 GATE_PERIOD_S = 0.01
@@ -98,6 +99,11 @@ class PolicyConfig:
         1, "Action subscriptions (the sim and the recorder) an env's action publisher must "
         "have matched before its first answer.", low=0, high=1000)
     exit_on_mismatch: bool = option(False, "Exit (code 1) when a TaskSpec does not match.")
+    nonfinite_obs: str = option(
+        "reject", "What a NaN / inf in Observation.obs becomes: reject (not answered: the "
+        "sim's fallback applies, the recorder skips the step) or clip (+inf / -inf -> the "
+        "TaskSpec's obs_high / obs_low of that entry; NaN and unbounded entries are still "
+        "rejected). Give the recorder the same value.", choices=NONFINITE_OBS)
     stats_period: float = option(10.0, "Seconds between statistics log lines (0: off).",
                                  low=0.0, high=1e6)
     episodes_json: str = option("", "At shutdown, write the episodes seen (env, episode id, "
@@ -206,7 +212,10 @@ class PolicyNode(ChpoNode):
             rollout_steps=(self.train_cfg.rollout_steps or 0) if train and self.train_cfg else 0,
             batch_envs=train and cfg.batch_envs, wait_for_update=train and cfg.wait_for_learner,
             stall_timeout=cfg.stall_timeout,
-            rollout_actor=(self.train_cfg or params).rollout_actor)
+            rollout_actor=(self.train_cfg or params).rollout_actor,
+            nonfinite_obs=cfg.nonfinite_obs,
+            env_names=[ns.strip("/") or self.get_name() for ns in namespaces],
+            on_reject=lambda env, line: self.get_logger().warning(line))
 
         self.envs: list[_Env] = []
         self.episodes = EpisodeLog()
@@ -266,6 +275,7 @@ class PolicyNode(ChpoNode):
                 self.finished = True
             return
         env.ok, env.obs_dim, env.num_costs = True, spec.obs_dim, spec.num_costs
+        self.core.set_spec(env.index, InputSpec.of(spec))
         env.meter = EpisodeMeter(spec.num_costs)
         if self._gate_timer is None and not env.gated:
             self._gate_timer = self.create_timer(GATE_PERIOD_S, self._open_gates)
@@ -297,11 +307,14 @@ class PolicyNode(ChpoNode):
             self._gate_timer = None
 
     def _process(self, env: _Env, msg: bytes) -> None:
+        now = time.monotonic()
         try:
-            obs = decode_observation(msg, obs_dim=env.obs_dim)
+            decoded = decode_observation(msg)
         except ValueError as err:
-            self.get_logger().warning(f"[{env.name}] bad observation ignored: {err}",
-                                      throttle_duration_sec=1.0)
+            self.core.reject(env.index, Problem("undecodable", str(err)), now)
+            return
+        obs = self.core.admit(env.index, decoded, now)  # checked: lengths, values, ids
+        if obs is None:
             return
         assert env.meter is not None
         ended = env.meter.observe(obs)
@@ -311,7 +324,7 @@ class PolicyNode(ChpoNode):
                 self.get_logger().info(
                     f"[{env.name}] episode {obs.episode_id}: return {ended[0]:.3f}, cost "
                     f"{np.round(ended[1], 3).tolist()}, length {ended[2]}, success {ended[3]}")
-        answers = self.core.observe(env.index, obs, time.monotonic())
+        answers = self.core.answer(env.index, obs, now)
         if not self.core.active and not self._told_waiting:
             self._told_waiting = True
             self.get_logger().info(f"waiting for the learner's first PolicyUpdate on "
@@ -365,6 +378,10 @@ class PolicyNode(ChpoNode):
     def log_stats(self) -> None:
         stats = ", ".join(f"{k}={v}" for k, v in self.core.stats.as_dict().items())
         self.get_logger().info(f"version {self.core.version}: {stats}")
+        for rejections in self.core.rejections:
+            if rejections.total:
+                self.get_logger().info(f"[{rejections.env}] rejected observations: "
+                                       f"{rejections.as_dict()}")
 
     def episode_summary(self) -> dict[str, Any]:
         """Mean return / cost / length / success over the episodes seen, all envs."""

@@ -10,6 +10,13 @@ it is published on ``transition`` (RELIABLE, KEEP_LAST 10000), so whatever a sub
 received is on disk (see :mod:`chpo_ros.bag` for the exact crash guarantee). ``sequence``
 counts transitions from 0 across all envs of this recorder; a gap means a loss. The bag also
 holds each env's ``task_spec``. Unpaired messages are counted and logged (``JoinStats``).
+
+Every observation and action is checked first (:mod:`chpo_ros.validation`: lengths, finite
+values, costs >= 0 and of the TaskSpec's count, ``discrete`` in range, ids below 2**63); a
+message that fails is not paired, is counted per env and reason and logged rate-limited
+(``nonfinite_obs`` as the policy's: ``clip`` records the clipped observation the policy
+acted on). A re-published TaskSpec with other shapes is refused (the env keeps recording
+with the first one, and observations of the new shape are rejected).
 """
 
 from __future__ import annotations
@@ -33,6 +40,14 @@ from chpo_ros.conversions import f32_field, join_transition_data, parse_task_spe
 from chpo_ros.joiner import TransitionJoiner
 from chpo_ros.params import declare_config, describe, option
 from chpo_ros.runtime import ChpoNode, main_for
+from chpo_ros.validation import (
+    NONFINITE_OBS,
+    InputSpec,
+    Problem,
+    Rejections,
+    check_action,
+    check_observation,
+)
 from chpo_ros.wire import decode_action, decode_observation, encode_transition
 
 TRANSITION_TYPE = type_name(Transition)
@@ -62,6 +77,10 @@ class RecorderConfig:
                               "the oldest are dropped (and counted).", low=10, high=10_000_000)
     stats_period: float = option(10.0, "Seconds between statistics log lines (0: off).",
                                  low=0.0, high=1e6)
+    nonfinite_obs: str = option(
+        "reject", "What a NaN / inf in Observation.obs becomes, as the policy's parameter of "
+        "that name: reject (the step is not recorded) or clip (to the TaskSpec's obs_low / "
+        "obs_high; NaN and unbounded entries are still rejected).", choices=NONFINITE_OBS)
 
     def __post_init__(self) -> None:
         for ns in self.env_namespaces:
@@ -79,6 +98,9 @@ class _Env:
         self.name = name
         self.joiner = joiner
         self.fallback: tuple[int, Any] | None = None
+        self.inputs: InputSpec | None = None
+        """What its messages must match (the first TaskSpec's shapes)."""
+        self.rejections = Rejections(name)
         self.spec_topic = ""
         self.subscriptions: list[Any] = []
 
@@ -136,29 +158,49 @@ class RecorderNode(ChpoNode):
         except ValueError as err:
             self.get_logger().error(f"[{env.name}] invalid TaskSpec, not recording: {err}")
             return
-        first = env.fallback is None
+        first = env.inputs is None
+        inputs = InputSpec.of(spec)
+        if env.inputs is not None and not env.inputs.same_shape(inputs):
+            self._reject(env, Problem("spec_mismatch", (
+                f"TaskSpec {spec.task_name!r} has obs_dim, C, K, P = {tuple(inputs[:4])}, "
+                f"recording goes on with the first one's {tuple(env.inputs[:4])}")),
+                "TaskSpec")
+            return
+        env.inputs = inputs
         env.fallback = (spec.fallback_discrete, f32_field(spec.fallback_params))
         if self.bag is not None:
             self.bag.write(env.spec_topic, msg, self.get_clock().now().nanoseconds)
         if not first:
             self.get_logger().warning(f"[{env.name}] new TaskSpec for {spec.task_name!r}")
             return
+        nonfinite = self.cfg.nonfinite_obs
+
         # raw samples, decoded / encoded by chpo_ros.wire (no message objects per step)
         def on_obs(sample: bytes) -> None:
             self.last_activity = time.monotonic()
             try:
                 data = decode_observation(sample)
             except ValueError as err:
-                self._undecodable(env, err)
+                self._reject(env, Problem("undecodable", str(err)), "observation")
                 return
-            self._emit(env, env.joiner.add_observation(data))
+            assert env.inputs is not None
+            checked = check_observation(data, env.inputs, nonfinite)
+            if isinstance(checked, Problem):
+                self._reject(env, checked, "observation", (data.episode_id, data.step_id))
+                return
+            self._emit(env, env.joiner.add_observation(checked))
 
         def on_act(sample: bytes) -> None:
             self.last_activity = time.monotonic()
             try:
                 data = decode_action(sample)
             except ValueError as err:
-                self._undecodable(env, err)
+                self._reject(env, Problem("undecodable", str(err)), "action")
+                return
+            assert env.inputs is not None
+            problem = check_action(data, env.inputs)
+            if problem is not None:
+                self._reject(env, problem, "action", (data.episode_id, data.step_id))
                 return
             self._emit(env, env.joiner.add_action(data))
 
@@ -172,9 +214,13 @@ class RecorderNode(ChpoNode):
         ]
         self.get_logger().info(f"[{env.name}] recording {spec.task_name!r}")
 
-    def _undecodable(self, env: _Env, err: ValueError) -> None:
-        self.get_logger().warning(f"[{env.name}] undecodable sample ignored: {err}",
-                                  throttle_duration_sec=1.0)
+    def _reject(self, env: _Env, problem: Problem, what: str,
+                key: tuple[int, int] | None = None) -> None:
+        if key is not None:
+            what = f"{what} {key}"
+        line = env.rejections.add(problem, time.monotonic(), what)
+        if line is not None:
+            self.get_logger().warning(line)
 
     def _emit(self, env: _Env, joined: list[tuple[Any, Any, Any]]) -> None:
         for obs, action, next_obs in joined:
@@ -189,7 +235,9 @@ class RecorderNode(ChpoNode):
     def log_stats(self) -> None:
         for env in self.envs.values():
             stats = ", ".join(f"{k}={v}" for k, v in env.joiner.stats.as_dict().items())
-            self.get_logger().info(f"[{env.name}] {stats}")
+            rejected = env.rejections.as_dict()
+            self.get_logger().info(f"[{env.name}] {stats}" + (
+                f"; rejected {rejected}" if rejected else ""))
 
     def on_stop(self, spin: Callable[[float], None]) -> None:
         """Record what is still arriving, then close the bag cleanly (summary + metadata)."""

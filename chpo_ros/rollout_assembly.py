@@ -27,18 +27,39 @@ env (any version or source: the env really took those steps) across rollouts; an
 is reported by the rollout in which its last step is processed, ordered by (row, env) as
 headless reports them. An episode seen from the middle (the learner started late, a
 transition was lost) or cut without an end flag is not reported (counted as ``partial``).
+
+**Input checks.** With ``inputs`` (the TaskSpec's shapes), every transition is checked
+first (:func:`chpo_ros.validation.check_transition`: shapes, every value finite, costs >= 0
+and of the TaskSpec's count, ``discrete`` in range); one that fails is ``rejected``: counted
+per env and reason (``rejections``), never in a rollout, its episode not reported. Ids far
+ahead of an env's stream (more than ``rollout_steps + ID_WINDOW`` steps or episodes past
+the newest) wait until their successor arrives (a restarted sim) and are otherwise dropped
+as ``ids_far`` (:class:`~chpo_ros.validation.StreamFront`): a stray cannot make every later
+transition look late.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import NamedTuple
 
 import numpy as np
+import torch
 
 from chpo_core.algos.chpo import EpisodeTally
 from chpo_ros.conversions import SOURCE_POLICY, TransitionData
+from chpo_ros.validation import (
+    ID_WINDOW,
+    MAX_PARKED,
+    InputSpec,
+    Problem,
+    Rejections,
+    StreamFront,
+    check_transition,
+)
 
 
 class Rollout(NamedTuple):
@@ -87,6 +108,10 @@ class AssemblyStats:
     """Non-finite log-probabilities."""
     late: int = 0
     """Duplicates, or transitions at or before a step already consumed by a rollout."""
+    rejected: int = 0
+    """Failed the input checks, or ids far ahead dropped (per reason: ``rejections``)."""
+    parked: int = 0
+    """Ids far ahead, waiting for their successor (taken or rejected later)."""
     gaps: int = 0
     partial_episodes: int = 0
     episodes: int = 0
@@ -114,7 +139,9 @@ class _Run:
 class RolloutAssembler:
     """Collects transitions of ``num_envs`` envs into rollouts (module docstring)."""
 
-    def __init__(self, num_envs: int, rollout_steps: int, num_costs: int, version: int = 0):
+    def __init__(self, num_envs: int, rollout_steps: int, num_costs: int, version: int = 0,
+                 *, inputs: InputSpec | None = None, env_names: list[str] | None = None,
+                 on_reject: Callable[[int, str], None] | None = None):
         if num_envs < 1 or rollout_steps < 1:
             raise ValueError(f"need num_envs >= 1 and rollout_steps >= 1, got {num_envs}, "
                              f"{rollout_steps}")
@@ -130,6 +157,19 @@ class RolloutAssembler:
         self._keys: list[set[tuple[int, int]]] = [set() for _ in range(num_envs)]
         self._consumed: list[tuple[int, int] | None] = [None] * num_envs
         self._runs = [_Run(num_costs) for _ in range(num_envs)]
+        if inputs is not None and inputs.num_costs != num_costs:
+            raise ValueError(f"inputs has {inputs.num_costs} cost(s), num_costs is {num_costs}")
+        self.inputs = inputs
+        names = env_names or [f"env {i}" for i in range(num_envs)]
+        self.rejections = [Rejections(name) for name in names]
+        self._on_reject = on_reject or (lambda env, line: None)
+        reach = rollout_steps + ID_WINDOW
+        self._fronts: list[StreamFront[TransitionData]] = [
+            StreamFront(reach, episodes=reach, max_parked=MAX_PARKED,
+                        on_drop=functools.partial(self._drop_far, env))
+            for env in range(num_envs)]
+        self.now = 0.0
+        """The caller's clock (seconds) for the rate-limited log lines."""
 
     # -- classification ---------------------------------------------------------------------
     def _usable_now(self, t: TransitionData) -> bool:
@@ -137,11 +177,44 @@ class RolloutAssembler:
                 and not t.fallback_applied and math.isfinite(t.log_prob_discrete)
                 and math.isfinite(t.log_prob_continuous))
 
+    def _reject(self, env: int, problem: Problem) -> str:
+        self.stats.rejected += 1
+        line = self.rejections[env].add(problem, self.now, "transition")
+        if line is not None:
+            self._on_reject(env, line)
+        return "rejected"
+
+    def _drop_far(self, env: int, key: tuple[int, int], t: TransitionData) -> None:
+        self.stats.parked -= 1
+        self._reject(env, Problem("ids_far", f"{key}: far ahead of the newest "
+                                  f"{self._fronts[env].front} and no successor came"))
+
     def add(self, env: int, t: TransitionData) -> str:
         """Add one transition of env ``env``; returns how it was classified: ``used``
-        (usable now), ``stale``, ``fallback``, ``future``, ``invalid`` or ``late``."""
+        (usable now), ``stale``, ``fallback``, ``future``, ``invalid``, ``late``,
+        ``rejected`` (input checks) or ``parked`` (ids far ahead, module docstring)."""
         self.stats.received += 1
+        if self.inputs is not None:
+            problem = check_transition(t, self.inputs)
+            if problem is not None:
+                return self._reject(env, problem._replace(
+                    detail=f"{(t.episode_id, t.step_id)}: {problem.detail}"))
         key = (int(t.episode_id), int(t.step_id))
+        if key in self._fronts[env].parked:
+            self.stats.late += 1
+            return "late"
+        kind = "parked"
+        for taken_key, taken in self._fronts[env].admit(key, t):
+            if taken_key != key:
+                self.stats.parked -= 1
+                self._store(env, taken_key, taken)
+            else:
+                kind = self._store(env, key, t)
+        if kind == "parked":
+            self.stats.parked += 1
+        return kind
+
+    def _store(self, env: int, key: tuple[int, int], t: TransitionData) -> str:
         consumed = self._consumed[env]
         if consumed is not None and key <= consumed:
             self.stats.late += 1
@@ -309,3 +382,47 @@ class StallWatch:
 
     def idle_seconds(self, env: int, now: float) -> float:
         return now - self._since[env]
+
+
+_STALL_HINTS = {  # in the order that wins a tie
+    "rejected": "its transitions fail the input checks: the sim or bridge sends invalid "
+                "data (see the 'rejected' lines)",
+    "invalid": "its policy steps have non-finite log-probabilities (the policy node)",
+    "future": "its steps carry a newer policy version than this learner's: another learner "
+              "publishes updates",
+    "stale": "steps of an older policy version: the policy has not taken the "
+             "learner's PolicyUpdate (see the policy's log)",
+    "fallback": "fallback steps: the policy does not answer this env (is "
+                "chpo-policy running, and did it accept this env's TaskSpec?)",
+    "parked": "its ids jumped far ahead and stopped (a stray sender?)",
+    "late": "duplicates or steps already used",
+}
+
+
+def stall_cause(seen: dict[str, int], observations: int | None = None) -> str:
+    """Which node is stuck, for the learner's stall message.
+
+    ``seen``: how the env's transitions were classified since its last usable one (empty:
+    none arrived); ``observations``: then, how many of its observations a short probe of its
+    ``observation`` topic received (None: not probed)."""
+    if seen:
+        top = max(_STALL_HINTS, key=lambda kind: seen.get(kind, 0))
+        counts = ", ".join(f"{n} {kind}" for kind, n in sorted(seen.items()))
+        return f"transitions arrive ({counts}) but none is usable: {_STALL_HINTS[top]}"
+    if observations is None:
+        return "no transition arrives"
+    if observations > 0:
+        return (f"the recorder is stuck: {observations} observation(s) of this env arrived "
+                f"during the probe, but no transition (restart chpo-recorder)")
+    return ("its sim or bridge is stuck: neither observations nor transitions arrive "
+            "(restart it; episode ids must continue, docs/robot_bridge.md)")
+
+
+def first_nonfinite(state: dict[str, object]) -> str | None:
+    """The name of the first tensor of a ``state_dict`` with a NaN or inf (None: all
+    finite); the learner never publishes such weights."""
+    for name, value in state.items():
+        if isinstance(value, torch.Tensor) and value.is_floating_point() and not bool(
+                torch.isfinite(value).all()):
+            return name
+    return None

@@ -47,12 +47,13 @@ reset, unless ``max_episodes`` episodes are complete: then ``finished`` is set.
 from __future__ import annotations
 
 import collections
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
 from chpo_ros.conversions import ActionData, ObservationData
+from chpo_ros.validation import check_action_values
 from sim_nodes.backends import EnvBackend
 
 _PUBLISH_TIMES_KEPT = 64
@@ -86,6 +87,14 @@ class SimStats:
     fallbacks: int = 0
     """Steps that applied the fallback action (rejections + timeouts)."""
     last_rejection: str = ""
+    rejections: dict[str, int] = field(default_factory=dict)
+    """``actions_rejected`` per reason (``chpo_ros.validation.REASONS``; ``backend``: the
+    backend's own limits)."""
+
+    def reject(self, reason: str, message: str) -> None:
+        self.actions_rejected += 1
+        self.last_rejection = message
+        self.rejections[reason] = self.rejections.get(reason, 0) + 1
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -183,6 +192,12 @@ class _CoreBase:
             self.step_periods.clear()
         return out
 
+    def _reason(self, action: ActionData) -> str:
+        """Why ``_check`` refused ``action``, as a counter key."""
+        problem = check_action_values(action.discrete, np.asarray(action.params),
+                                      self.spec.num_discrete, self.spec.num_params)
+        return "backend" if problem is None else problem.reason
+
     def _check(self, action: ActionData) -> tuple[int, np.ndarray] | str:
         try:
             return self.backend.check_action(action.discrete, action.params)
@@ -257,8 +272,7 @@ class LockstepCore(_CoreBase):
         self._record_latency(action, now - self._published_at)
         checked = self._check(action)
         if isinstance(checked, str):
-            self.stats.actions_rejected += 1
-            self.stats.last_rejection = checked
+            self.stats.reject(self._reason(action), checked)
             return self._step(*self._fallback, now, fallback=True, rejected=True)
         self.stats.actions_applied += 1
         return self._step(*checked, now, fallback=False, rejected=False)
@@ -306,8 +320,7 @@ class RealtimeCore(_CoreBase):
             self._record_latency(action, now - sent)
         checked = self._check(action)
         if isinstance(checked, str):
-            self.stats.actions_rejected += 1
-            self.stats.last_rejection = checked
+            self.stats.reject(self._reason(action), checked)
             self._held = None
             self._rejected = True
             return

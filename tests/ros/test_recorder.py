@@ -65,7 +65,8 @@ def test_recorder_pairs_a_live_episode_into_topic_and_bag(context, responder, tm
     assert len(spec_msgs) == 1 and spec_msgs[0].task_name == "moving"
     stats = rec.envs["/env_0"].joiner.stats
     assert stats.transitions == len(expected) and stats.fallback_transitions == 2
-    assert stats.superseded_actions == 1 and stats.duplicates == 1  # the NaN one, the dup
+    assert stats.superseded_actions == 0 and stats.duplicates == 1  # the dup
+    assert rec.envs["/env_0"].rejections.as_dict() == {"params_nonfinite": 1}  # the NaN one
     assert stats.unpaired_observations == stats.unpaired_actions == 0
 
 
@@ -145,3 +146,70 @@ def test_sigkill_mid_run_keeps_every_completed_transition(context, ros_env, tmp_
         d = cv.parse_transition(t)
         assert d.obs[0] == d.step_id and d.next_obs[0] == d.step_id + 1
         assert d.discrete == d.step_id % 3 and d.reward == 0.5 * (d.step_id + 1)
+
+
+def _spec(obs_dim: int) -> TaskSpecMsg:
+    return cv.build_task_spec(cv.SpecInfo(
+        task_name="robot", obs_dim=obs_dim, num_discrete=2, num_params=1,
+        param_mask=np.ones((2, 1), bool), param_low=-np.ones(1, np.float32),
+        param_high=np.ones(1, np.float32), cost_names=("c",), cost_limits=np.ones(1),
+        fallback_discrete=0, fallback_params=np.zeros(1, np.float32)))
+
+
+def test_recorder_rejects_bad_messages_and_keeps_pairing(context, tmp_path) -> None:
+    """An observation of another length, NaN / negative-cost observations, a re-published
+    TaskSpec with another obs_dim and an action with a future episode id: each rejected and
+    counted (or kept apart), the node alive, every real step recorded."""
+    ex = SingleThreadedExecutor(context=context)
+    rec = RecorderNode(context=context, parameter_overrides=[
+        Parameter("env_namespaces", value=["/env_0"]), Parameter("record_bag", value=False),
+        Parameter("stats_period", value=0.0)])
+    bridge = rclpy.create_node("faulty_bridge", namespace="/env_0", context=context)
+    spec_pub = bridge.create_publisher(TaskSpecMsg, itf.TASK_SPEC, itf.LATCHED)
+    obs_pub = bridge.create_publisher(Observation, itf.OBSERVATION, itf.CONTROL)
+    act_pub = bridge.create_publisher(HybridAction, itf.ACTION, itf.CONTROL)
+    received: list = []
+    bridge.create_subscription(Transition, rec.transition_topic, received.append,
+                               itf.TRANSITIONS)
+    nodes = [rec, bridge]
+    for node in nodes:
+        ex.add_node(node)
+
+    def send(pub, data) -> None:
+        pub.publish(cv.build_observation(data) if pub is obs_pub else cv.build_action(data))
+        spin_until(ex, lambda: False, 0.01)  # keep within the publishers' depth of 10
+
+    def obs(k: int, **changes) -> cv.ObservationData:
+        return cv.ObservationData(0, k, np.full(2, k, np.float32), 1.0, np.zeros(1))._replace(
+            **changes)
+
+    try:
+        spec_pub.publish(_spec(2))
+        assert spin_until(ex, lambda: obs_pub.get_subscription_count() >= 1
+                          and act_pub.get_subscription_count() >= 1, 10.0)
+        assert spin_until(ex, lambda: rec.envs["/env_0"].inputs is not None, 10.0)
+        for k in range(10):
+            if k == 2:
+                send(obs_pub, obs(2, obs=np.zeros(7, np.float32)))
+            if k == 3:
+                send(act_pub, cv.ActionData(10**6, 0, 1, np.zeros(1, np.float32)))
+                spec_pub.publish(_spec(7))
+            if k == 5:
+                send(obs_pub, obs(5, obs=np.array([np.nan, 0], np.float32)))
+                send(obs_pub, obs(5, costs=np.array([-1.0])))
+            send(obs_pub, obs(k))
+            send(act_pub, cv.ActionData(0, k, 1, np.zeros(1, np.float32)))
+        send(obs_pub, obs(10))
+        assert spin_until(ex, lambda: len(received) == 10, 10.0), len(received)
+        env = rec.envs["/env_0"]
+        assert spin_until(ex, lambda: "spec_mismatch" in env.rejections.counts, 5.0)
+    finally:
+        ex.shutdown(timeout_sec=1.0)
+        for node in nodes:
+            node.destroy_node()
+    assert [t.step_id for t in received] == list(range(10))
+    assert env.rejections.as_dict() == {"cost_negative": 1, "obs_length": 1,
+                                        "obs_nonfinite": 1, "spec_mismatch": 1}
+    assert env.inputs is not None and env.inputs.obs_dim == 2  # the first spec's
+    assert env.joiner.stats.unpaired_observations == 0
+    assert env.joiner.close().unpaired_actions == 1  # the future-id action, counted at close

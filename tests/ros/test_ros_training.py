@@ -192,8 +192,8 @@ def test_the_learner_reports_an_env_that_stops_mid_epoch(context, tmp_path,
     """env_1's sim vanishes after the first epoch: env_0 goes on (after the policy's
     ``stall_timeout`` it is answered in partial batches, without waiting for env_1 again)
     and fills its share of epoch 2, env_1 gives nothing. The learner names env_1, not env_0,
-    after its ``stall_timeout`` and, with ``exit_on_stall``, exits with code 3, epoch 1 on
-    disk."""
+    after its ``stall_timeout`` (as a stuck sim: a probe of its observation topic hears
+    nothing) and, with ``exit_on_stall``, exits with code 3, epoch 1 on disk."""
     train = tiny(2, rollout_steps=32, epochs=3)
     executor = make_executor("single", context)
     learner, recorder, policy, sims = training_nodes(
@@ -209,6 +209,11 @@ def test_the_learner_reports_an_env_that_stops_mid_epoch(context, tmp_path,
         assert spin_until(executor, lambda: learner.stall_watch.reported == {1}, 30.0), (
             learner.assembler.counts())
         assert learner.assembler.counts()[1] < train["rollout_steps"]
+        # nothing arrives from env_1 and a probe of its observation topic hears nothing:
+        # the message names the sim, not the recorder (which still records env_0)
+        assert len(learner.stall_reports) == 1
+        assert "env_1" in learner.stall_reports[0] and "env_0" not in learner.stall_reports[0]
+        assert "its sim or bridge is stuck" in learner.stall_reports[0]
         if exit_on_stall:
             assert learner.finished and learner.exit_code == 3
         else:
