@@ -178,6 +178,23 @@ class TransitionJoiner:
     def pending(self) -> int:
         return len(self._obs) + len(self._act) + len(self._ahead) + len(self._front.parked)
 
+    def stuck_steps(self, margin: int = 2) -> int:
+        """Steps still waiting for their action or next observation although the stream is
+        more than ``margin`` steps (or an episode) past them: transitions that will not
+        come (counted as unpaired once purged)."""
+        front = self._front.front
+        if front is None:
+            return 0
+        return sum(1 for key, msg in self._obs.items()
+                   if not _done(msg) and key not in self._completed
+                   and (key[0] < front[0] or key[1] < front[1] - margin))
+
+    @property
+    def waiting_ahead(self) -> int:
+        """Messages with ids ahead of the stream, waiting (counted as unpaired when pushed
+        out or at :meth:`close`)."""
+        return len(self._ahead) + len(self._front.parked)
+
     # -- internals --------------------------------------------------------------------------
     def _drop_action(self, key: Key) -> None:
         del self._ahead[key]

@@ -67,7 +67,7 @@ from chpo_ros.rollout_assembly import (
 )
 from chpo_ros.runtime import ChpoNode, main_for
 from chpo_ros.train_params import TrainParams, train_config, updated_config
-from chpo_ros.validation import InputSpec
+from chpo_ros.validation import InputSpec, Problem
 from chpo_ros.wire import decode_transition
 
 START_PERIOD_S = 0.05
@@ -276,6 +276,12 @@ class LearnerNode(ChpoNode):
             problems = parse_task_spec(msg).mismatches(self.algo.task.spec)
         except ValueError as err:
             problems = [f"invalid TaskSpec: {err}"]
+        if self.spec_ok[name] and problems:
+            # re-published with other shapes: refused, the env keeps the accepted one
+            self.assembler.now = time.monotonic()
+            self.assembler.reject(self.env_index[name],
+                                  Problem("spec_mismatch", "; ".join(problems)), "TaskSpec")
+            return
         self.spec_ok[name] = not problems
         if problems:
             self.get_logger().error(f"[{name}] TaskSpec does not match the network, not "
@@ -308,9 +314,12 @@ class LearnerNode(ChpoNode):
 
     def _log_waiting(self) -> None:
         if not self.started:
-            missing = [n for n, ok in self.spec_ok.items() if not ok]
-            self.get_logger().info(f"waiting: TaskSpec of {missing}" if missing else
-                                   "waiting for the recorder's transition topic")
+            missing = [n for n, ok in self.spec_ok.items() if ok is None]
+            refused = [n for n, ok in self.spec_ok.items() if ok is False]
+            self.get_logger().info(
+                f"waiting: TaskSpec refused for {refused} (see the error above), not received "
+                f"for {missing}" if refused else f"waiting: TaskSpec of {missing}" if missing
+                else "waiting for the recorder's transition topic")
             return
         self.get_logger().info(
             f"version {self.assembler.version}: usable transitions per env "

@@ -386,10 +386,10 @@ class PolicyCore:
         return checked
 
     def reject(self, env: int, problem: Problem, now: float,
-               key: tuple[int, int] | None = None) -> None:
-        """Count (and maybe log) a rejected observation of env ``env``."""
+               key: tuple[int, int] | None = None, what: str = "observation") -> None:
+        """Count (and maybe log) a rejected message of env ``env``."""
         self.stats.rejected += 1
-        what = "observation" if key is None else f"observation {key}"
+        what = what if key is None else f"{what} {key}"
         line = self.rejections[env].add(problem, now, what)
         if line is not None:
             self._on_reject(env, line)

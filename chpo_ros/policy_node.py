@@ -257,12 +257,23 @@ class PolicyNode(ChpoNode):
     def _on_spec(self, env: _Env, msg: TaskSpecMsg) -> None:
         try:
             spec = parse_task_spec(msg)
+            problems = spec.mismatches(self.shape)
         except ValueError as err:
-            env.ok = False
-            env.problems = [str(err)]
-            self.get_logger().error(f"[{env.name}] invalid TaskSpec, not answering: {err}")
+            spec, problems = None, [str(err)]
+        if env.ok and problems:
+            # A re-published spec the network cannot serve: refused, the env keeps the one
+            # it was accepted with (a stray or a misconfigured second bridge must not
+            # silence it).
+            why = ("invalid: " if spec is None else "other shapes: ") + "; ".join(problems)
+            self.core.reject(env.index, Problem("spec_mismatch", why), time.monotonic(),
+                             what="TaskSpec")
             return
-        problems = spec.mismatches(self.shape)
+        if spec is None:
+            env.ok = False
+            env.problems = problems
+            self.get_logger().error(f"[{env.name}] invalid TaskSpec, not answering: "
+                                    f"{problems[0]}")
+            return
         env.problems = problems
         if problems:
             env.ok = False

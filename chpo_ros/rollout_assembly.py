@@ -177,16 +177,17 @@ class RolloutAssembler:
                 and not t.fallback_applied and math.isfinite(t.log_prob_discrete)
                 and math.isfinite(t.log_prob_continuous))
 
-    def _reject(self, env: int, problem: Problem) -> str:
+    def reject(self, env: int, problem: Problem, what: str = "transition") -> str:
+        """Count (and maybe log) a rejected message of env ``env``."""
         self.stats.rejected += 1
-        line = self.rejections[env].add(problem, self.now, "transition")
+        line = self.rejections[env].add(problem, self.now, what)
         if line is not None:
             self._on_reject(env, line)
         return "rejected"
 
     def _drop_far(self, env: int, key: tuple[int, int], t: TransitionData) -> None:
         self.stats.parked -= 1
-        self._reject(env, Problem("ids_far", f"{key}: far ahead of the newest "
+        self.reject(env, Problem("ids_far", f"{key}: far ahead of the newest "
                                   f"{self._fronts[env].front} and no successor came"))
 
     def add(self, env: int, t: TransitionData) -> str:
@@ -197,7 +198,7 @@ class RolloutAssembler:
         if self.inputs is not None:
             problem = check_transition(t, self.inputs)
             if problem is not None:
-                return self._reject(env, problem._replace(
+                return self.reject(env, problem._replace(
                     detail=f"{(t.episode_id, t.step_id)}: {problem.detail}"))
         key = (int(t.episode_id), int(t.step_id))
         if key in self._fronts[env].parked:

@@ -15,6 +15,7 @@ pytest.importorskip("chpo_msgs.msg")
 
 import rclpy
 from chpo_msgs.msg import PolicyUpdate
+from chpo_msgs.msg import TaskSpec as TaskSpecMsg
 from conftest import REPO, NodeGraph, params
 
 from chpo_core.algos.chpo import CHPO
@@ -129,6 +130,27 @@ def test_refuses_a_task_spec_that_does_not_match_its_network(graph, tmp_path) ->
     assert "num_discrete: 3 != 16" in env.problems and "num_params: 2 != 4" in env.problems
     assert graph.actions == []  # nothing answered: every step was the sim's fallback
     assert s.core.stats.timeouts == 5
+
+
+def test_a_republished_mismatching_task_spec_is_refused_and_the_env_keeps_going(
+        graph, tmp_path) -> None:
+    """A second TaskSpec with another obs_dim (a stray, or a misconfigured second bridge)
+    on an env already served: refused and counted, the env still answered with the first."""
+    ckpt = make_checkpoint(tmp_path / "ckpt.pt")
+    policy = graph.add(PolicyNode(context=graph.context, parameter_overrides=params(
+        env_namespaces=[NS], checkpoint=str(ckpt), wait_for_action_subscribers=2,
+        exit_on_mismatch=True, stats_period=0.0)))
+    s = sim(graph, max_episode_steps=40)
+    assert graph.spin_until(lambda: len(graph.actions) >= 5)
+    spec = s.backend.spec
+    stray = graph.listener.create_publisher(TaskSpecMsg, itf.TASK_SPEC, itf.LATCHED)
+    stray.publish(cv.build_task_spec(cv.SpecInfo(**{
+        **spec.__dict__, "obs_dim": spec.obs_dim + 2, "obs_low": np.zeros(0, np.float32),
+        "obs_high": np.zeros(0, np.float32)})))
+    assert graph.spin_until(lambda: s.finished)
+    assert policy.core.rejections[0].as_dict() == {"spec_mismatch": 1}
+    assert policy.envs[0].ok and not policy.finished and policy.exit_code == 0
+    assert len(graph.actions) == 40 and s.core.stats.fallbacks == 0
 
 
 def test_policy_update_needs_the_right_sha256_and_a_weights_only_file(graph, tmp_path) -> None:
