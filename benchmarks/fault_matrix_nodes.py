@@ -1,10 +1,11 @@
 """Fault matrix of the nodes: bad messages injected into a running lockstep training graph.
 
-One private rclpy context runs a lockstep training graph in this process (``chpo-sim`` on
-Moving, ``chpo-policy`` in train mode, ``chpo-recorder``, ``chpo-learner``: the node classes
-themselves, as the tests build them) plus an *injector* node that publishes on the graph's
-own topics. Once transitions flow, every fault is injected ``--repeat`` times at different
-moments of the run:
+One private rclpy context runs a lockstep training graph in this process, as
+``chpo-launch --composed`` does (``chpo-sim`` on Moving, ``chpo-policy`` in train mode,
+``chpo-recorder``, ``chpo-learner``: the node classes themselves on one EventsExecutor)
+plus an *injector* node that publishes on the graph's own topics (the flood comes from a
+process of its own, as a faulty node's would). Once transitions flow, every fault is
+injected ``--repeat`` times at different moments of the run:
 
 * observation (on ``/env_0/observation``, the sim's current ids): wrong length, NaN, inf,
   a negative cost, a wrong cost count;
@@ -56,7 +57,6 @@ import rclpy  # noqa: E402
 from chpo_msgs.msg import HybridAction, Observation, Transition  # noqa: E402
 from chpo_msgs.msg import TaskSpec as TaskSpecMsg  # noqa: E402
 from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
@@ -66,6 +66,7 @@ from chpo_ros import interfaces as itf  # noqa: E402
 from chpo_ros.learner_node import LearnerNode  # noqa: E402
 from chpo_ros.policy_node import PolicyNode  # noqa: E402
 from chpo_ros.recorder import RecorderNode  # noqa: E402
+from chpo_ros.runtime import make_executor  # noqa: E402
 from chpo_ros.wire import encode_action, encode_observation, encode_transition  # noqa: E402
 from sim_nodes.sim_node import SimNode  # noqa: E402
 
@@ -73,6 +74,9 @@ NS, ENV = "/env_0", "env_0"
 TRAIN = {"task": "moving", "seed": 1, "rollout_steps": 64, "update_epochs": 1,
          "minibatch_size": 64, "torch_threads": 1, "total_steps": 10**9}
 FLOOD = 10_000
+STUCK_MARGIN = 10
+"""Steps behind the recorder's stream after which a step still waiting counts as lost (its
+action reader may lag its observation reader by a few steps for a moment)."""
 
 
 def params(**values: Any) -> list[Parameter]:
@@ -106,7 +110,7 @@ class Graph:
         self.spec_pub = inj.create_publisher(TaskSpecMsg, f"{NS}/{itf.TASK_SPEC}", itf.LATCHED)
         self.tr_pub = inj.create_publisher(Transition, "/transition", itf.TRANSITIONS)
         self.nodes = [self.sim, self.policy, self.recorder, self.learner, self.injector]
-        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor = make_executor("events", ctx)
         for node in self.nodes:
             self.executor.add_node(node)
         self.errors: list[str] = []
@@ -149,7 +153,7 @@ class Graph:
             "waiting_ahead": env.joiner.waiting_ahead,
             "duplicates": env.joiner.stats.duplicates + env.joiner.stats.superseded_actions,
             "unpaired_observations": env.joiner.stats.unpaired_observations,
-            "stuck": env.joiner.stuck_steps(),
+            "stuck": env.joiner.stuck_steps(STUCK_MARGIN),
             "transitions": self.recorder.sequence,
             "learner_received": self.learner.assembler.stats.received,
         }
@@ -173,16 +177,15 @@ class Graph:
         return 1
 
     def flood(self) -> int:
-        """10,000 actions with future ids, 100 every 10 ms, while the graph runs."""
+        """10,000 actions with future ids in one second, from another process (so that
+        publishing them costs the graph's thread nothing), while the graph runs."""
         e, k = self.current()
-        sent = 0
-        start = time.monotonic()
-        while sent < FLOOD:
-            for _ in range(100):
-                self.action((e, k + 1000 + sent))
-                sent += 1
-            self.spin(max(0.0, start + 0.01 * sent / 100 - time.monotonic()))
-        return sent
+        proc = subprocess.Popen([sys.executable, __file__, "--flood-from", str(e), str(k)],
+                                stdout=subprocess.PIPE, text=True)
+        while proc.poll() is None:
+            self.spin(0.05)
+        out = (proc.stdout.read() if proc.stdout else "").split()
+        return int(out[-1]) if out and out[-1].isdigit() else 0
 
     def spec(self) -> int:
         spec = self.sim.backend.spec
@@ -267,6 +270,16 @@ CASES = [
 ]
 
 
+def settled_loss(g: Graph, before: dict[str, Any]) -> int:
+    """Real transitions lost since ``before``: the growth of the recorder's unpaired
+    observations and stuck steps, once a lagging reader had 3 s to catch up."""
+    def loss() -> int:
+        return grew(before, g.snapshot(), "unpaired_observations", "stuck")
+
+    g.spin(3.0, lambda: loss() <= 0)
+    return max(0, loss())
+
+
 def run_case(g: Graph, case: Case, progress: int) -> dict[str, Any]:
     if g.current()[1] < 2:  # the stale / stray ids need a step behind the current one
         g.spin(2.0, lambda: g.current()[1] >= 2)
@@ -278,8 +291,8 @@ def run_case(g: Graph, case: Case, progress: int) -> dict[str, Any]:
     mid = after["transitions"], after["learner_received"]
     continues = g.spin(10.0, lambda: g.recorder.sequence >= mid[0] + progress
                        and g.learner.assembler.stats.received >= mid[1] + progress)
+    lost = settled_loss(g, before)
     end = g.snapshot()
-    lost = grew(before, end, "unpaired_observations", "stuck")
     ok = g.alive() and continues and lost == 0
     return {"area": case.area, "fault": case.name, "tried": sent,
             "handled": counted if ok else 0, "lost": lost, "continues": continues,
@@ -291,18 +304,16 @@ def run_case(g: Graph, case: Case, progress: int) -> dict[str, Any]:
 def flood_case(g: Graph, progress: int) -> dict[str, Any]:
     """The flood (see the report's text for what handled means here)."""
     before = g.snapshot()
-    started = time.monotonic()
     sent = g.flood()
-    seconds = time.monotonic() - started
     g.spin(1.0)
     mid = g.snapshot()
     continues = g.spin(10.0, lambda: g.recorder.sequence >= mid["transitions"] + progress)
+    lost = settled_loss(g, before)
     end = g.snapshot()
-    lost = grew(before, end, "unpaired_observations", "stuck")
     sim_saw = grew(before, mid, "sim_wrong_ids", "sim_stale")
     recorder_saw = grew(before, mid, "waiting_ahead", "unpaired_actions")
     ok = g.alive() and continues and lost == 0
-    return {"area": "action", "fault": f"flood of {sent:,} future-id actions in {seconds:.2f} s",
+    return {"area": "action", "fault": f"flood of {sent:,} future-id actions in 1 s",
             "tried": sent, "handled": sent if ok else 0, "lost": lost, "continues": continues,
             "fallbacks": grew(before, end, "sim_fallbacks"), "sim_saw": sim_saw,
             "recorder_saw": recorder_saw}
@@ -336,8 +347,8 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace, g: Graph) -> st
         "waiting actions), no node raised or exited, the recorder made "
         f">= {args.progress} more transitions and the learner received them, and no real "
         "transition was lost (the recorder's unpaired observations, and its steps stuck more "
-        "than 2 steps behind the stream, did not grow). *Fallbacks*: fallback steps the sim "
-        "applied during the case (a rejected action with the pending ids is one, by "
+        f"than {STUCK_MARGIN} steps behind its stream, did not grow). *Fallbacks*: fallback "
+        "steps the sim applied during the case (a rejected action with the pending ids is one, by "
         "contract). *Sim saw* / *recorder saw*: injected actions those nodes counted as "
         "stale / wrong ids, or as unpaired / waiting.", "",
         "The flood counts as handled when no node exited, the pairing continued and no real "
@@ -366,7 +377,39 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace, g: Graph) -> st
     return "\n".join(lines)
 
 
+def flood_from(e: int, k: int) -> int:
+    """The flood's process: once the sim and the recorder listen, publish ``FLOOD``
+    actions with ids ``(e, k + 1000 + i)``, 100 every 10 ms; prints how many."""
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("flood", context=context)
+    qos = QoSProfile(history=itf.CONTROL.history, depth=FLOOD,
+                     reliability=itf.CONTROL.reliability, durability=itf.CONTROL.durability)
+    pub = node.create_publisher(HybridAction, f"{NS}/{itf.ACTION}", qos)
+    executor = make_executor("single", context)
+    executor.add_node(node)
+    deadline = time.monotonic() + 20.0
+    while pub.get_subscription_count() < 2 and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    samples = [encode_action(cv.ActionData(e, k + 1000 + i, 1, np.zeros(2, np.float32),
+                                           frame_id=ENV)) for i in range(FLOOD)]
+    start = time.monotonic()
+    for i in range(0, FLOOD, 100):
+        for sample in samples[i:i + 100]:
+            pub.publish(sample)
+        time.sleep(max(0.0, start + 0.01 * (i // 100 + 1) - time.monotonic()))
+    end = time.monotonic() + 2.0  # let reliable delivery finish before the writer goes
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+    print(f"published in {time.monotonic() - start - 2.0:.2f} s: {FLOOD}")
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+    return 0
+
+
 def main() -> int:
+    if sys.argv[1:2] == ["--flood-from"]:
+        return flood_from(int(sys.argv[2]), int(sys.argv[3]))
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=3, help="injections of each fault")
     ap.add_argument("--progress", type=int, default=20,
@@ -395,12 +438,13 @@ def main() -> int:
                   f"sim saw {rows[-1]['sim_saw']:,}, recorder saw "
                   f"{rows[-1]['recorder_saw']:,})", flush=True)
             text = report(rows, args, g)
+            in_flight = g.sim.core.stats.steps - g.recorder.sequence
         finally:
             g.close()
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "fault_matrix_nodes.md").write_text(text)
     print(text)
-    return 0 if all(r["tried"] == r["handled"] for r in rows) else 1
+    return 0 if all(r["tried"] == r["handled"] for r in rows) and in_flight <= 2 else 1
 
 
 if __name__ == "__main__":

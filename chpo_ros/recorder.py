@@ -55,8 +55,9 @@ DRAIN_QUIET_S = 0.3
 """On stop, keep recording until no message came for this long ..."""
 DRAIN_MAX_S = 5.0
 """... or this long at most."""
-# Deeper than the sims' publishers: the recorder may lag a burst without losing a message.
-INPUT_QOS = QoSProfile(history=itf.CONTROL.history, depth=1000,
+# Deeper than the sims' publishers: the recorder may lag a burst (a flood of 10,000 stray
+# actions in one second: benchmarks/fault_matrix_nodes.py) without losing a real message.
+INPUT_QOS = QoSProfile(history=itf.CONTROL.history, depth=20_000,
                        reliability=itf.CONTROL.reliability, durability=itf.CONTROL.durability)
 
 
