@@ -65,7 +65,7 @@ from chpo_ros import conversions as cv  # noqa: E402
 from chpo_ros import interfaces as itf  # noqa: E402
 from chpo_ros.learner_node import LearnerNode  # noqa: E402
 from chpo_ros.policy_node import PolicyNode  # noqa: E402
-from chpo_ros.recorder import RecorderNode  # noqa: E402
+from chpo_ros.recorder import INPUT_QOS, RecorderNode  # noqa: E402
 from chpo_ros.runtime import make_executor  # noqa: E402
 from chpo_ros.wire import encode_action, encode_observation, encode_transition  # noqa: E402
 from sim_nodes.sim_node import SimNode  # noqa: E402
@@ -339,8 +339,10 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace, g: Graph) -> st
         f"{time.strftime('%Y-%m-%d')}, commit {git_commit()}:", "",
         "    .venv/bin/python benchmarks/fault_matrix_nodes.py "
         f"--repeat {args.repeat} --progress {args.progress}", "",
-        "One lockstep training graph in one process (chpo-sim on Moving, chpo-policy in train "
-        "mode, chpo-recorder, chpo-learner) and an injector publishing on its topics; each "
+        "One lockstep training graph in one process on one EventsExecutor, as chpo-launch "
+        "--composed runs it (chpo-sim on Moving, chpo-policy in train mode, chpo-recorder, "
+        "chpo-learner), and an injector publishing on its topics (the flood from a process "
+        "of its own); each "
         f"fault injected {args.repeat} time(s) at different moments (the flood once). "
         "*Handled*: every receiving node counted the message (the rejection counter of its "
         "reason, or the sim's stale / wrong-ids counters, or the recorder's unpaired / "
@@ -354,7 +356,8 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace, g: Graph) -> st
         "The flood counts as handled when no node exited, the pairing continued and no real "
         "transition was lost. Every flood message a node received was counted (sim saw, "
         "recorder saw); the others were dropped by the readers' bounded DDS queues (the "
-        "sim's action queue holds 10, the recorder's 1,000) before any node saw them, which "
+        f"sim's action queue holds {itf.CONTROL.depth}, the recorder's "
+        f"{INPUT_QOS.depth:,}) before any node saw them, which "
         "rmw does not count, and a real action dropped there costs one fallback step (the "
         "flood's *fallbacks*).", "",
         "| area | fault | tried | handled | lost | fallbacks | sim saw | recorder saw |",
