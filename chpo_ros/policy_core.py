@@ -200,7 +200,8 @@ class PolicyStats:
     ignored_updates: int = 0
     """Updates whose version was not newer than the current one."""
     rejected: int = 0
-    """Observations rejected by the input checks (per env and reason: ``rejections``)."""
+    """Messages (observations, re-published TaskSpecs) rejected by the input checks (per env
+    and reason: ``rejections``)."""
     resyncs: int = 0
     """Times an env's ids came back to its stream after a stray jump (``IdWindow``)."""
 
