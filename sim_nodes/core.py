@@ -55,12 +55,13 @@ reset, unless ``max_episodes`` episodes are complete: then ``finished`` is set.
 from __future__ import annotations
 
 import collections
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
 from chpo_ros.conversions import SOURCES, ActionData, ObservationData
+from chpo_ros.validation import check_action_values
 from sim_nodes.backends import EnvBackend
 
 _PUBLISH_TIMES_KEPT = 64
@@ -94,6 +95,14 @@ class SimStats:
     fallbacks: int = 0
     """Steps that applied the fallback action (rejections + timeouts)."""
     last_rejection: str = ""
+    rejections: dict[str, int] = field(default_factory=dict)
+    """``actions_rejected`` per reason (``chpo_ros.validation.REASONS``; ``backend``: the
+    backend's own limits)."""
+
+    def reject(self, reason: str, message: str) -> None:
+        self.actions_rejected += 1
+        self.last_rejection = message
+        self.rejections[reason] = self.rejections.get(reason, 0) + 1
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -191,6 +200,14 @@ class _CoreBase:
             self.step_periods.clear()
         return out
 
+    def _reason(self, action: ActionData) -> str:
+        """Why ``_check`` refused ``action``, as a counter key."""
+        if action.source not in SOURCES:
+            return "source"
+        problem = check_action_values(action.discrete, np.asarray(action.params),
+                                      self.spec.num_discrete, self.spec.num_params)
+        return "backend" if problem is None else problem.reason
+
     def _check(self, action: ActionData) -> tuple[int, np.ndarray] | str:
         if action.source not in SOURCES:
             return (f"action field 'source' must be one of {SOURCES} (policy, fallback, "
@@ -268,8 +285,7 @@ class LockstepCore(_CoreBase):
         self._record_latency(action, now - self._published_at)
         checked = self._check(action)
         if isinstance(checked, str):
-            self.stats.actions_rejected += 1
-            self.stats.last_rejection = checked
+            self.stats.reject(self._reason(action), checked)
             return self._step(*self._fallback, now, fallback=True, rejected=True)
         self.stats.actions_applied += 1
         return self._step(*checked, now, fallback=False, rejected=False)
@@ -317,8 +333,7 @@ class RealtimeCore(_CoreBase):
             self._record_latency(action, now - sent)
         checked = self._check(action)
         if isinstance(checked, str):
-            self.stats.actions_rejected += 1
-            self.stats.last_rejection = checked
+            self.stats.reject(self._reason(action), checked)
             self._held = None
             self._rejected = True
             return
