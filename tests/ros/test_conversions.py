@@ -62,7 +62,7 @@ def test_task_spec_bad_inputs_name_the_field() -> None:
     with pytest.raises(ValueError, match="fallback_discrete must be in"):
         cv.SpecInfo(**{**info.__dict__, "fallback_discrete": 3})
     other = cv.SpecInfo.from_core(make_task("moving", num_zones=2).spec)
-    assert other.mismatches(info) == ["obs_dim: 14 != 18"]
+    assert other.mismatches(info) == [f"obs_dim: 14 != {info.obs_dim}"]
 
 
 def test_observation_round_trip_is_exact() -> None:
