@@ -7,7 +7,8 @@
 # (144 runs), plus HPO, which ignores the limit while training, once per task and seed (12
 # runs; the report shows it in every limit row). Budgets and shapes are each algorithm's
 # per-task defaults (TrainConfig's None fields: TASK_DEFAULTS, ALGO_TASK_DEFAULTS), so
-# total_steps is left unset. Rerunning the command continues where it stopped.
+# total_steps is left unset, and so are num_zones and cost_mode (each task's own zones and
+# cost, written into every run's config.json). Rerunning the command continues where it stopped.
 base:
   torch_threads: 1          # one core per run: --workers N runs use N cores
 grid:

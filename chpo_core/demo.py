@@ -15,10 +15,12 @@ import argparse
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from chpo_core.config import TrainConfig
+from chpo_core.files import write_atomic
 from chpo_core.planners import controller_policy
 from chpo_core.render import plot_trajectory, render_frame
 from chpo_core.rollout import random_policy, run_episodes
@@ -28,6 +30,11 @@ DEMO_TASKS = ("moving", "sliding", "hardmove", "parking")
 PLOTTED_EPISODES = 3
 DEMO_STEPS = 800_000
 """Training budget of the demo: about 4 minutes on this project's 2-core machines."""
+DEMO_TASK_KWARGS: dict[str, Any] = {"num_zones": 4, "cost_mode": "entry"}
+"""The demo's Moving: 4 zones, a cost per zone entered. Its policy learns to reach and stop
+in the target within the demo's budget; on it the limit does not bind (the unconstrained
+policy already stays under 1), so CHPO acts as HPO there. The binding defaults (8 zones,
+cost per step inside) need a longer budget: docs/results.md."""
 DEMO_GAE_LAMBDA = TrainConfig.gae_lambda
 """The demo trains with the defaults: the paper's estimator (lambda = 1) on Moving's
 320-env x 10-step rollouts (see the README's results)."""
@@ -56,14 +63,14 @@ def training_demo(out: Path, args: argparse.Namespace) -> int:
     from chpo_core.training import train
 
     started = time.perf_counter()
-    config = TrainConfig(task="moving", cost_limits=(1.0,), seed=args.seed,
+    config = TrainConfig(task="moving", **DEMO_TASK_KWARGS, cost_limits=(1.0,), seed=args.seed,
                          total_steps=args.total_steps, gae_lambda=args.gae_lambda,
                          eval_episodes=args.episodes)
     print(f"training CHPO on Moving (cost limit 1.0, {args.total_steps:,} env steps, "
           f"GAE lambda {args.gae_lambda}) into {out}/")
-    train(config, out)
+    train(config, out, overwrite=True)  # the demo's folder is its output: a rerun redoes it
     model = load_policy(out / "checkpoint.pt")
-    task = make_task("moving")
+    task = make_task("moving", **DEMO_TASK_KWARGS)
     summary, batch = evaluate(model, task, args.episodes, seed=1, cost_limits=(1.0,),
                               record=True)
     rows = [("CHPO (deterministic)", summary)]
@@ -81,7 +88,7 @@ def training_demo(out: Path, args: argparse.Namespace) -> int:
         plot_trajectory(batch.scenes[i], batch.positions[i], out / f"eval_episode{i}.png",
                         title=f"CHPO on Moving, eval episode {i}: return "
                               f"{batch.returns[i]:.2f}, cost {batch.costs[i].sum():.0f}")
-    (out / "demo_summary.json").write_text(json.dumps(dict(rows), indent=2))
+    write_atomic(out / "demo_summary.json", json.dumps(dict(rows), indent=2))
     print(f"\nwrote {out}/curves.png, {out}/eval_episode*.png, {out}/progress.csv "
           f"in {time.perf_counter() - started:.0f} s")
     return 0
@@ -114,7 +121,7 @@ def scripted_demo(out: Path, episodes: int, seed: int) -> int:
         env.reset(seed=seed)
         assert env.state is not None
         _save_image(render_frame(task.scene(env.state, 0)), out / f"{name}_frame.png")
-    (out / "summary.json").write_text(json.dumps(rows, indent=2))
+    write_atomic(out / "summary.json", json.dumps(rows, indent=2))
     print(f"wrote {len(list(out.glob('*.png')))} PNGs and summary.json to {out}/ "
           f"in {time.perf_counter() - started:.1f} s")
     return 0

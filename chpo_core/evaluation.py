@@ -1,4 +1,4 @@
-"""Held-out evaluation of a trained policy (the paper's evaluation protocol, Table 1).
+"""Held-out evaluation of a trained policy (docs/algorithms.md, "Evaluation protocol").
 
 Episode ``i`` of an evaluation with seed ``s`` is a fresh env seeded
 ``EVAL_SEED_BASE + 1000 s + i``, disjoint from every training env seed (``1000 s' + i'``
@@ -64,16 +64,28 @@ def evaluate(model: Actor, task: HybridTask[Any], episodes: int = 40,
 def evaluate_run(run: str | Path, episodes: int = 40, seed: int = 1, stochastic: bool = False,
                  record: bool = False) -> tuple[dict[str, Any], EpisodeBatch]:
     """:func:`evaluate` the final policy of a run folder (its ``checkpoint.pt``) on its own
-    task and limits: what ``chpo eval`` does; the summary names the task, algo and run."""
+    task and limits: what ``chpo eval`` does; the summary names the task, algo and run.
+
+    A checkpoint that is damaged, foreign or does not make a policy raises one
+    :class:`chpo_core.checkpoint.CheckpointError` naming its path.
+    """
     from chpo_core.algos import load_actor
-    from chpo_core.checkpoint import load_checkpoint
+    from chpo_core.checkpoint import CheckpointError, load_checkpoint
     from chpo_core.config import TrainConfig
     from chpo_core.tasks import make_task
 
-    state = load_checkpoint(Path(run) / "checkpoint.pt")
-    config = TrainConfig.from_dict(state["config"])
+    path = Path(run) / "checkpoint.pt"
+    state = load_checkpoint(path)
+    try:
+        config = TrainConfig.from_dict(state["config"])
+        model = load_actor(state)
+    except CheckpointError as err:  # from the actor's own load, which does not know the path
+        raise CheckpointError(str(path), err.problem) from None
+    except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as err:
+        raise CheckpointError(str(path), f"does not make a policy: {type(err).__name__}: "
+                                         f"{' '.join(str(err).split())[:300]}") from None
     task = make_task(config.task, **config.task_kwargs())
-    summary, batch = evaluate(load_actor(state), task, episodes, seed=seed,
+    summary, batch = evaluate(model, task, episodes, seed=seed,
                               stochastic=stochastic, cost_limits=config.cost_limits,
                               record=record)
     summary.update(task=config.task, algo=config.algo, run=str(run))

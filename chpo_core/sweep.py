@@ -47,9 +47,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from chpo_core.checkpoint import write_text_atomic
 from chpo_core.config import TrainConfig
 from chpo_core.evaluation import eval_seed
+from chpo_core.files import write_atomic
 
 SECTIONS = ("base", "grid", "eval")
 ALIASES = {"cost_limit": "cost_limits"}
@@ -345,7 +345,15 @@ def run_status(run_dir: Path, spec: RunSpec, settings: EvalSettings) -> str:
     config_path = run_dir / "config.json"
     if not config_path.exists():
         return "new"
-    stored = json.loads(config_path.read_text())
+    try:
+        stored = json.loads(config_path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        stored, problem = None, f"is not readable JSON ({err})"
+    else:
+        problem = f"holds a {type(stored).__name__}, not a configuration object"
+    if not isinstance(stored, dict):
+        raise SweepError(f"{config_path} {problem}; restore it, or delete it to train the run "
+                         "again from epoch 0")
     expected = expected_config(spec)
     if stored != expected:
         changed = sorted(k for k in set(stored) | set(expected) if stored.get(k) != expected.get(k))
@@ -392,7 +400,11 @@ def run_one(run_dir: str | Path, config: dict[str, Any], settings: dict[str, Any
         if (run_dir / "checkpoint.pt").exists() and (run_dir / "config.json").exists():
             train(None, run_dir, resume=True, progress=False, evaluate_at_end=False)
         else:
-            train(TrainConfig.from_dict(config), run_dir, progress=False, evaluate_at_end=False)
+            # No checkpoint, or one whose config.json is gone (so it cannot be checked
+            # against the grid, run_status): start the run again from epoch 0; without
+            # overwrite, train refuses a folder that holds a checkpoint.
+            train(TrainConfig.from_dict(config), run_dir, progress=False, evaluate_at_end=False,
+                  overwrite=True)
         summary, _ = evaluate_run(run_dir, ev.episodes, seed=ev.seed, stochastic=ev.stochastic)
         rows = read_progress(run_dir / "progress.csv")
         resolved = TrainConfig.from_dict(json.loads((run_dir / "config.json").read_text()))
@@ -442,8 +454,8 @@ def collect_rows(sweep: Sweep, out: Path) -> list[dict[str, Any]]:
 def write_results(sweep: Sweep, out: Path) -> list[dict[str, Any]]:
     """Rewrite ``results.json`` and ``results.md`` (atomically) from the run folders."""
     rows = collect_rows(sweep, out)
-    write_text_atomic(out / "results.json", json.dumps(rows, indent=1) + "\n")
-    write_text_atomic(out / "results.md", results_markdown(rows, sweep))
+    write_atomic(out / "results.json", json.dumps(rows, indent=1) + "\n")
+    write_atomic(out / "results.md", results_markdown(rows, sweep))
     return rows
 
 
@@ -644,7 +656,7 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     status = {spec.name: run_status(out / spec.name, spec, sweep.eval) for spec in sweep.runs}
-    write_text_atomic(out / "sweep.json", json.dumps(
+    write_atomic(out / "sweep.json", json.dumps(
         {"grid": sweep.document, "grid_keys": list(sweep.grid_keys),
          "runs": [spec.name for spec in sweep.runs]}, indent=1) + "\n")
     write_results(sweep, out)

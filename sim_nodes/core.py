@@ -9,8 +9,9 @@ they are tested without ROS and without sleeping; the node only converts and del
 for the ``HybridAction`` with exactly ``(e, k)``.
 
 * Valid action -> one step, publish ``(e, k + 1)`` with that step's reward, costs and flags.
-* Same ids, bad content (wrong length, NaN/inf, ``k`` out of range) -> rejected: the task's
-  fallback action is applied at once, ``(e, k + 1)`` has ``fallback_applied`` and
+* Same ids, bad content (wrong length, NaN/inf, ``k`` out of range, a ``source`` that is
+  not one of the ``SOURCE_*`` constants) -> rejected: the task's fallback action is applied
+  at once, ``(e, k + 1)`` has ``fallback_applied`` and
   ``action_rejected``; ``stats.actions_rejected`` counts it, ``stats.last_rejection`` says why.
 * Ids of a step already taken (late, duplicate, older episode) -> ignored,
   ``stats.actions_stale``; ids that cannot be answered yet (a future step or episode) ->
@@ -31,6 +32,13 @@ fallback when the hold expires; its ``step`` then only measures (docs/robot_brid
 generator (as headless training does), or with ``seed_stride = S > 0`` re-seed episode ``j``
 with ``seed + j S`` (as headless evaluation does: each episode a fresh env seeded in turn).
 
+**Unknown sources** (both cores): an action whose ``source`` is not ``SOURCE_POLICY``,
+``SOURCE_FALLBACK`` or ``SOURCE_OPERATOR`` comes from a sender that does not follow the
+message definition (another version, a bug, a spoofer), so nothing vouches for its ``k`` and
+``p``: it is rejected like any bad content (fallback, ``action_rejected``,
+``stats.actions_rejected``, ``stats.last_rejection`` naming the value), not applied with a
+flag. A robot then never moves on a command of unknown origin.
+
 **Timing** (both cores): an action's *latency* is its arrival time minus the publication
 time of the observation it answers, which the node reports with :meth:`sent` just before it
 publishes (the core's own ``now`` is earlier: before the env step, the reset and the
@@ -47,12 +55,13 @@ reset, unless ``max_episodes`` episodes are complete: then ``finished`` is set.
 from __future__ import annotations
 
 import collections
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
-from chpo_ros.conversions import ActionData, ObservationData
+from chpo_ros.conversions import SOURCES, ActionData, ObservationData
+from chpo_ros.validation import check_action_values
 from sim_nodes.backends import EnvBackend
 
 _PUBLISH_TIMES_KEPT = 64
@@ -86,6 +95,14 @@ class SimStats:
     fallbacks: int = 0
     """Steps that applied the fallback action (rejections + timeouts)."""
     last_rejection: str = ""
+    rejections: dict[str, int] = field(default_factory=dict)
+    """``actions_rejected`` per reason (``chpo_ros.validation.REASONS``; ``backend``: the
+    backend's own limits)."""
+
+    def reject(self, reason: str, message: str) -> None:
+        self.actions_rejected += 1
+        self.last_rejection = message
+        self.rejections[reason] = self.rejections.get(reason, 0) + 1
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -183,7 +200,18 @@ class _CoreBase:
             self.step_periods.clear()
         return out
 
+    def _reason(self, action: ActionData) -> str:
+        """Why ``_check`` refused ``action``, as a counter key."""
+        if action.source not in SOURCES:
+            return "source"
+        problem = check_action_values(action.discrete, np.asarray(action.params),
+                                      self.spec.num_discrete, self.spec.num_params)
+        return "backend" if problem is None else problem.reason
+
     def _check(self, action: ActionData) -> tuple[int, np.ndarray] | str:
+        if action.source not in SOURCES:
+            return (f"action field 'source' must be one of {SOURCES} (policy, fallback, "
+                    f"operator), got {action.source}")
         try:
             return self.backend.check_action(action.discrete, action.params)
         except ValueError as err:
@@ -257,8 +285,7 @@ class LockstepCore(_CoreBase):
         self._record_latency(action, now - self._published_at)
         checked = self._check(action)
         if isinstance(checked, str):
-            self.stats.actions_rejected += 1
-            self.stats.last_rejection = checked
+            self.stats.reject(self._reason(action), checked)
             return self._step(*self._fallback, now, fallback=True, rejected=True)
         self.stats.actions_applied += 1
         return self._step(*checked, now, fallback=False, rejected=False)
@@ -306,8 +333,7 @@ class RealtimeCore(_CoreBase):
             self._record_latency(action, now - sent)
         checked = self._check(action)
         if isinstance(checked, str):
-            self.stats.actions_rejected += 1
-            self.stats.last_rejection = checked
+            self.stats.reject(self._reason(action), checked)
             self._held = None
             self._rejected = True
             return

@@ -3,9 +3,13 @@
 Both start from the same state (read off the core after a seeded reset) and take the same
 random actions (some parameters out of range, to exercise clipping); observations, rewards,
 costs, end flags and success must agree at every step. End flags and costs must be equal.
-Moving agrees bit for bit; Sliding and HardMove agree to 1e-12, because numpy's ``arctan2``
-differs from ``math.atan2`` by one ulp on about 8% of inputs (measured here), and both tasks
-take an ``atan2`` (Sliding's direction of motion, HardMove's heading).
+Observations and rewards agree to 1e-12, not bit for bit: the two are not the same
+computation. The core's trigonometry runs numpy's kernels, which numpy picks by CPU (SIMD
+dispatch), the reference's runs ``math`` (the C library). ``np.arctan2`` differed from
+``math.atan2`` by one ulp on a few percent of inputs on the machine the reference was
+written on, and on none of 200 000 on an AVX2 AMD EPYC (numpy 2.4); Sliding and HardMove
+take an ``atan2``. Moving's ``np.cos`` / ``np.sin`` agreed on both, which nothing
+guarantees on other CPUs or numpy versions.
 """
 
 from __future__ import annotations
@@ -16,17 +20,19 @@ import reference_tasks as ref
 
 from chpo_core.tasks import HybridVectorEnv, make_task
 
-FLOAT_TOL = 1e-12
+FLOAT_TOL = 1e-12  # two implementations with CPU-dispatched kernels: see the docstring
 
 POINT_CASES = [
     ("moving", {"num_zones": 0}, ref.RefMoving),
     ("sliding", {"num_zones": 0}, ref.RefSliding),
     ("hardmove", {"num_zones": 0, "num_actuators": 4}, ref.RefHardMove),
     ("hardmove", {"num_zones": 0, "num_actuators": 10}, ref.RefHardMove),
-    ("moving", {"num_zones": 4}, ref.RefMoving),
+    ("moving", {"num_zones": 4, "cost_mode": "entry"}, ref.RefMoving),
+    ("moving", {}, ref.RefMoving),  # the task's defaults (8 zones, cost per step inside)
     ("moving", {"num_zones": 4, "cost_mode": "inside", "zone_layout": "blocking"}, ref.RefMoving),
     ("sliding", {"num_zones": 4, "cost_mode": "inside"}, ref.RefSliding),
     ("hardmove", {"num_zones": 4, "num_actuators": 6}, ref.RefHardMove),
+    ("hardmove", {}, ref.RefHardMove),  # the task's defaults (12 zones, entry cost)
     ("hardmove", {"num_zones": 3, "cost_mode": "inside", "num_actuators": 8}, ref.RefHardMove),
 ]
 
@@ -38,11 +44,11 @@ def _multiply_squares(monkeypatch):
     monkeypatch.setattr(ref, "SQUARE_MODE", "mul")
 
 
-def _reference_from_core(ref_cls, kwargs, state, i):
-    ref_kwargs = {"num_zones": kwargs.get("num_zones", 4),
-                  "cost_mode": kwargs.get("cost_mode", "entry")}
-    if "num_actuators" in kwargs:
-        ref_kwargs["num_actuators"] = kwargs["num_actuators"]
+def _reference_from_core(ref_cls, task, state, i):
+    """The reference env with the core ``task``'s zones and cost mode, in env ``i``'s state."""
+    ref_kwargs = {"num_zones": task.num_zones, "cost_mode": task.cost_mode}
+    if hasattr(task, "num_actuators"):
+        ref_kwargs["num_actuators"] = task.num_actuators
     env = ref_cls(**ref_kwargs)
     zones = [tuple(c) if ok else None
              for c, ok in zip(state.zone_centres[i].tolist(), state.zone_valid[i], strict=True)]
@@ -62,12 +68,11 @@ def _actions(spec, rng, steps, n, bias_brake=False):
 @pytest.mark.parametrize(("name", "kwargs", "ref_cls"), POINT_CASES,
                          ids=[f"{c[0]}-{i}" for i, c in enumerate(POINT_CASES)])
 def test_point_tasks_match_reference_step_for_step(name, kwargs, ref_cls):
-    tol = 0.0 if name == "moving" else FLOAT_TOL  # see the module docstring
     task = make_task(name, **kwargs)
     n, steps = 40, 210
     env = HybridVectorEnv(task, num_envs=n, autoreset=False)
     env.reset(seed=100)
-    refs = [_reference_from_core(ref_cls, kwargs, env.state, i) for i in range(n)]
+    refs = [_reference_from_core(ref_cls, task, env.state, i) for i in range(n)]
     for i in range(n):
         np.testing.assert_allclose(task.observe(env.state)[i], refs[i].obs(), rtol=0,
                                    atol=FLOAT_TOL)
@@ -81,8 +86,8 @@ def test_point_tasks_match_reference_step_for_step(name, kwargs, ref_cls):
         for i in np.flatnonzero(alive):
             r_obs, r_reward, r_cost, r_term, r_info = refs[i].step(int(ks[t, i]),
                                                                   ps[t, i].tolist())
-            np.testing.assert_allclose(obs64[i], r_obs, rtol=0, atol=tol)
-            assert abs(out.reward[i] - r_reward) <= tol
+            np.testing.assert_allclose(obs64[i], r_obs, rtol=0, atol=FLOAT_TOL)
+            assert abs(out.reward[i] - r_reward) <= FLOAT_TOL
             assert out.cost[i, 0] == r_cost
             assert bool(out.terminated[i]) == r_term
             assert bool(out.info["success"][i]) == r_info["success"]
@@ -111,7 +116,7 @@ def test_reference_comparison_covers_successful_episodes():
         policy = scripted_policy(task, avoid_zones=False)
         env = HybridVectorEnv(task, num_envs=20, autoreset=False)
         obs, _ = env.reset(seed=3)
-        refs = [_reference_from_core(ref_cls, {"num_zones": 4}, env.state, i) for i in range(20)]
+        refs = [_reference_from_core(ref_cls, task, env.state, i) for i in range(20)]
         alive = np.ones(20, dtype=bool)
         successes = 0
         while alive.any():

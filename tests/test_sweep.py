@@ -1,14 +1,15 @@
 """``chpo sweep``: grid files, the run folders, local == Ray, resume after SIGKILL, the report.
 
-The tiny grid trains Moving with 4 envs x 40 steps for 8 epochs (1280 steps); its cost limit
-0.1 with the 'inside' cost makes CHPO switch to cost updates, and the held-out episodes are
-sampled (stochastic), so the four runs give four different rows: a row equal across two
-sweeps means equal weights, not a policy that stands still in every run.
+The tiny grid trains Moving with 4 zones, 4 envs x 40 steps for 8 epochs (1280 steps); its
+cost limit 0.1 with the 'inside' cost makes CHPO switch to cost updates, and the held-out
+episodes are sampled (stochastic), so the four runs give four different rows: a row equal
+across two sweeps means equal weights, not a policy that stands still in every run.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import importlib.util
 import json
 import os
@@ -20,19 +21,24 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
+from chpo_core.checkpoint import CheckpointWarning
 from chpo_core.cli import main
 from chpo_core.config import TrainConfig
 from chpo_core.sweep import (
     TIMING_KEYS,
     EvalSettings,
     SweepError,
+    expected_config,
     load_grid,
     parse_grid,
     run_name,
+    run_status,
     run_sweep,
 )
-from chpo_core.training import TIME_COLUMNS, train
+from chpo_core.tasks import TASKS
+from chpo_core.training import TIME_COLUMNS, ProgressError, RepairWarning, train
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_GRID = """\
@@ -44,6 +50,7 @@ base:
   update_epochs: 2
   checkpoint_every: 3
   cost_limit: 0.1
+  num_zones: 4
   cost_mode: inside
 grid:
   algo: [chpo, hpo]
@@ -118,6 +125,13 @@ def test_table1_grid_is_the_papers_protocol():
     assert len(sweep.runs) == 144 + 12  # 3 seeds per cell, plus HPO once per task and seed
     assert {r.config.seed for r in sweep.runs} == {0, 1, 2}
     assert all(r.config.total_steps is None for r in sweep.runs)  # per-task default budgets
+    # The tasks' own zones and cost mode, named in each run's config.json (as chpo train
+    # resolves them), so a rerun's comparison with the folder sees the same values.
+    assert all(r.config.num_zones is None and r.config.cost_mode is None for r in sweep.runs)
+    moving = next(r for r in sweep.runs if r.config.task == "moving")
+    defaults = {f.name: f.default for f in dataclasses.fields(TASKS["moving"])}
+    assert {k: expected_config(moving)[k] for k in ("num_zones", "cost_mode")} == {
+        k: defaults[k] for k in ("num_zones", "cost_mode")}
     assert sweep.eval.episodes == 40 and not sweep.eval.stochastic
     assert sweep.eval.seed not in {0, 1, 2}
     assert len(load_grid(ROOT / "benchmarks" / "ca_study.yaml").runs) == 48
@@ -218,11 +232,24 @@ def test_a_changed_grid_does_not_reuse_a_folder(local_sweep, tmp_path):
         run_sweep(load_grid(changed), out, workers=1, log=lambda line: None)
 
 
+@pytest.mark.parametrize(("content", "needle"), [
+    (b"{\"task\": \"mov", "is not readable JSON"), (b"[1, 2]", "holds a list"),
+    (b"\xff\xfe", "is not readable JSON")])
+def test_a_damaged_config_json_is_named(tmp_path, content, needle):
+    sweep = parse_grid({"base": {"task": "moving"}, "grid": {"seed": [0]}})
+    run = tmp_path / "seed=0"
+    run.mkdir()
+    (run / "config.json").write_bytes(content)
+    with pytest.raises(SweepError, match=needle) as err:
+        run_status(run, sweep.runs[0], sweep.eval)
+    assert str(run / "config.json") in str(err.value)
+
+
 def test_a_failed_run_is_reported_and_the_others_go_on(tmp_path):
     import fcntl
 
-    sweep = parse_grid({"base": {"task": "moving", "total_steps": 320, "num_envs": 4,
-                                 "rollout_steps": 40, "update_epochs": 1},
+    sweep = parse_grid({"base": {"task": "moving", "num_zones": 4, "total_steps": 320,
+                                 "num_envs": 4, "rollout_steps": 40, "update_epochs": 1},
                         "grid": {"seed": [0, 1]}, "eval": {"episodes": 2}})
     busy = tmp_path / "seed=0"
     busy.mkdir()
@@ -314,15 +341,54 @@ def test_sigkill_then_rerun_ends_with_the_uninterrupted_rows(local_sweep, grid_f
         assert kept == progress_rows(out / name)
 
 
-def test_resume_refuses_a_progress_log_with_a_gap(tmp_path):
-    config = TrainConfig(task="moving", num_envs=2, rollout_steps=16, update_epochs=1,
-                         torch_threads=1, checkpoint_every=2, total_steps=128)
-    train(config, tmp_path, progress=False, max_epochs=2, evaluate_at_end=False,
-          tensorboard=False)
-    lines = (tmp_path / "progress.csv").read_text().splitlines()
-    (tmp_path / "progress.csv").write_text("\n".join([lines[0], lines[2]]) + "\n")  # epoch 1 lost
-    with pytest.raises(ValueError, match=r"checkpoint is at epoch 2 .* epochs up to it are 2"):
-        train(None, tmp_path, resume=True, progress=False, tensorboard=False)
+def _two_epoch_run(out: Path, tensorboard: bool = False) -> Path:
+    config = TrainConfig(task="moving", num_zones=4, num_envs=2, rollout_steps=16,
+                         update_epochs=1, torch_threads=1, checkpoint_every=2, total_steps=128)
+    train(config, out, progress=False, max_epochs=2, evaluate_at_end=False,
+          tensorboard=tensorboard)
+    return out
+
+
+def test_resume_never_keeps_a_progress_log_with_a_gap(tmp_path):
+    # The checkpoint holds its epochs' rows: the lost epoch 1 is written back.
+    run = _two_epoch_run(tmp_path / "run")
+    path = run / "progress.csv"
+    full = path.read_text()
+    lines = full.splitlines()
+    path.write_text("\n".join([lines[0], lines[2]]) + "\n")  # epoch 1 lost
+    with pytest.warns(RepairWarning, match="rebuilt from the rows the checkpoint holds"):
+        train(None, run, resume=True, progress=False, max_epochs=2, tensorboard=False)
+    assert path.read_text() == full
+    # A checkpoint from before it held rows: refused, naming the missing epoch.
+    state = torch.load(run / "checkpoint.pt", weights_only=True)
+    del state["progress"]
+    torch.save(state, run / "checkpoint.pt")
+    path.write_text("\n".join([lines[0], lines[2]]) + "\n")
+    with pytest.warns(CheckpointWarning), \
+            pytest.raises(ProgressError, match=r"epochs 1\.\.2 once each.*missing 1"):
+        train(None, run, resume=True, progress=False, tensorboard=False)
+
+
+def _scalar_steps(tb: Path, tag: str) -> list[int]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(tb))
+    events.Reload()
+    return [e.step for e in events.Scalars(tag)]
+
+
+def test_resume_purges_tensorboard_events_by_env_step(tmp_path):
+    # A kill after epoch 3 was logged but before its checkpoint: resume from epoch 2's.
+    run = _two_epoch_run(tmp_path / "run", tensorboard=True)
+    at_epoch_2 = (run / "checkpoint.pt").read_bytes()
+    train(None, run, resume=True, progress=False, max_epochs=3, evaluate_at_end=False)
+    (run / "checkpoint.pt").write_bytes(at_epoch_2)
+    train(None, run, resume=True, progress=False, max_epochs=4, evaluate_at_end=False)
+    with open(run / "progress.csv", newline="") as f:
+        steps = [int(r["global_step"]) for r in csv.DictReader(f)]
+    assert len(steps) == 4
+    # Each epoch's event once (epoch 3's first try dropped), epochs 1-2's kept.
+    assert _scalar_steps(run / "tb", "charts/episodic_return") == steps
 
 
 # ---------------------------------------------------------------------------- the report
