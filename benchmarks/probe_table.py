@@ -14,7 +14,8 @@ from pathlib import Path
 
 
 def summary(run: Path, window: int) -> dict:
-    rows = list(csv.DictReader(open(run / "progress.csv")))
+    with open(run / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
     last = int(rows[-1]["global_step"])
     recent = [r for r in rows if int(r["global_step"]) > last - window]
 
