@@ -174,6 +174,9 @@ class TrainConfig:
     switch_hysteresis: float = 0.0
     """After a cost update, keep taking cost updates until every estimate is <= limit +
     switch_margin - this (0: the paper's single threshold)."""
+    cost_gae_lambda: float | None = None
+    """GAE lambda of the cost advantages and returns (None: gae_lambda, the same estimator
+    for reward and cost, as the paper)."""
     cost_value_scale: float = 1.0
     """The cost critics regress on, and the cost advantages are computed from, this times the
     per-step cost (the switch always uses the true episodic cost): a scale that keeps cost
@@ -416,6 +419,8 @@ class TrainConfig:
         if not 0 < self.switch_margin_anneal <= 1:
             raise ValueError(f"switch_margin_anneal must be in (0, 1], got "
                              f"{self.switch_margin_anneal}")
+        if self.cost_gae_lambda is not None and not 0 <= self.cost_gae_lambda <= 1:
+            raise ValueError(f"cost_gae_lambda must be in [0, 1], got {self.cost_gae_lambda}")
         if not (self.cost_value_scale > 0 and math.isfinite(self.cost_value_scale)):
             raise ValueError(f"cost_value_scale must be finite and > 0, got "
                              f"{self.cost_value_scale}")

@@ -137,3 +137,21 @@ def test_the_tolerance_anneals_linearly_to_switch_margin():
     assert algo.choose_branch(np.array([2.0])).cost_update
     plain = CHPO(tiny(switch_margin=0.5, total_steps=6400))
     assert plain.switch_margin() == 0.5
+
+
+def test_cost_gae_lambda_changes_the_cost_advantages_only():
+    same, other = CHPO(tiny()), CHPO(tiny(gae_lambda=1.0, cost_gae_lambda=0.5))
+    for algo in (same, other):
+        algo.start_rollout()
+    batch_same, _ = same.collect_rollout()
+    batch_other, _ = other.collect_rollout()
+    np.testing.assert_array_equal(batch_same.advantages_reward, batch_other.advantages_reward)
+    np.testing.assert_array_equal(batch_same.returns_reward, batch_other.returns_reward)
+    buf = other.buffer
+    from chpo_core.buffers import compute_advantages
+    expected, _ = compute_advantages(buf.costs[..., 0], buf.values_costs[..., 0],
+                                     buf.next_values_costs[..., 0], buf.terminated,
+                                     buf.episode_end, other.config.gamma, 0.5)
+    np.testing.assert_array_equal(batch_other.advantages_costs[:, 0], expected.reshape(-1))
+    with pytest.raises(ValueError, match="cost_gae_lambda"):
+        tiny(cost_gae_lambda=1.5)

@@ -206,7 +206,8 @@ class CHPO:
             self.cost_estimator.add(np.asarray(episodes.costs))
         self.recent_returns.extend(episodes.returns)
         self.recent_costs.extend(episodes.costs)
-        return buf.finish(cfg.gamma, cfg.gae_lambda), episodes.stats(len(self.cost_limits))
+        return (buf.finish(cfg.gamma, cfg.gae_lambda, cfg.cost_gae_lambda),
+                episodes.stats(len(self.cost_limits)))
 
     # -- 3. the switch ---------------------------------------------------------------------------
     def choose_branch(self, mean_cost: np.ndarray) -> Branch:
