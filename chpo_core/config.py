@@ -40,7 +40,7 @@ TASK_DEFAULTS: dict[str, dict[str, Any]] = {
     # bootstraps: Moving/Sliding episodes last up to 201 steps, so their rollouts are cut
     # every 10 steps (320 envs x 10), which keeps the Monte-Carlo part short (measured:
     # lambda 1 with 16 x 200 reaches -0.36 on Moving after 2M steps, with 320 x 10 0.92
-    # after 800k; README, "Results"). HardMove (<= 26 steps) and Parking (<= 50) episodes
+    # after 800k; docs/hyperparameters.md). HardMove (<= 26 steps) and Parking (<= 50) episodes
     # end long before a 200-step cut, so 16 x 200 keeps them whole.
     "moving": {"minibatch_size": 320, "total_steps": 2_000_000, "num_envs": 320,
                "rollout_steps": 10},

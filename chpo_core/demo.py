@@ -37,7 +37,7 @@ policy already stays under 1), so CHPO acts as HPO there. The binding defaults (
 cost per step inside) need a longer budget: docs/results.md."""
 DEMO_GAE_LAMBDA = TrainConfig.gae_lambda
 """The demo trains with the defaults: the paper's estimator (lambda = 1) on Moving's
-320-env x 10-step rollouts (see the README's results)."""
+320-env x 10-step rollouts (docs/hyperparameters.md)."""
 
 
 def main(argv: list[str] | None = None) -> int:
