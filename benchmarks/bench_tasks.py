@@ -33,8 +33,9 @@ import reference_tasks as ref  # noqa: E402
 from chpo_core.tasks import HybridVectorEnv, make_task  # noqa: E402
 
 CASES = [
-    ("moving", {"num_zones": 4}, lambda: ref.RefMoving(num_zones=4)),
-    ("sliding", {"num_zones": 4}, lambda: ref.RefSliding(num_zones=4)),
+    # The configuration the committed speed figures were measured on (4 zones, entry cost).
+    ("moving", {"num_zones": 4, "cost_mode": "entry"}, lambda: ref.RefMoving(num_zones=4)),
+    ("sliding", {"num_zones": 4, "cost_mode": "entry"}, lambda: ref.RefSliding(num_zones=4)),
     ("hardmove", {"num_zones": 4, "num_actuators": 4},
      lambda: ref.RefHardMove(num_zones=4, num_actuators=4)),
     ("parking", {}, lambda: ref.RefParking()),

@@ -36,6 +36,9 @@ from chpo_core.config import TrainConfig  # noqa: E402
 from chpo_core.networks import HIDDEN_SIZES  # noqa: E402
 from chpo_core.policy import HybridActorCritic  # noqa: E402
 
+MEASURED_TASK = {"num_zones": 4, "cost_mode": "entry"}
+"""The task configuration of the committed training-speed figures (the former defaults)."""
+
 PROFILE_GROUPS = {
     "policy inference (rollout)": ["policy.py:.*\\(act\\)", "policy.py:.*\\(values\\)"],
     "env step (rollout)": ["vector.py:.*\\(step\\)"],
@@ -48,7 +51,8 @@ PROFILE_GROUPS = {
 
 
 def task_throughput(task: str, epochs: int, threads: int) -> dict:
-    algo = CHPO(TrainConfig(task=task, torch_threads=threads))
+    # The committed figures were measured on the 4-zone entry-cost tasks.
+    algo = CHPO(TrainConfig(task=task, torch_threads=threads, **MEASURED_TASK))
     algo.train_epoch()  # warm-up
     rollout = update = 0.0
     start = time.perf_counter()
@@ -65,7 +69,7 @@ def task_throughput(task: str, epochs: int, threads: int) -> dict:
 
 
 def profile_moving(epochs: int, threads: int) -> dict[str, float]:
-    algo = CHPO(TrainConfig(task="moving", torch_threads=threads))
+    algo = CHPO(TrainConfig(task="moving", torch_threads=threads, **MEASURED_TASK))
     algo.train_epoch()
     profiler = cProfile.Profile()
     start = time.perf_counter()

@@ -26,8 +26,9 @@ from chpo_core.tasks import make_task  # noqa: E402
 
 POINT_VARIANTS = [
     ("no zones", {"num_zones": 0}),
-    ("4 zones (entry, uniform)", {}),
-    ("4 zones (inside, blocking)", {"cost_mode": "inside", "zone_layout": "blocking"}),
+    ("4 zones (entry, uniform)", {"num_zones": 4, "cost_mode": "entry"}),
+    ("4 zones (inside, blocking)", {"num_zones": 4, "cost_mode": "inside",
+                                    "zone_layout": "blocking"}),
 ]
 
 
