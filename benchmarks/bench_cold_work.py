@@ -76,7 +76,7 @@ def measure(calls: int, cpu_latency_us: int | None) -> None:
     backend = TaskBackend.from_name("moving", {"num_zones": 4})
     obs = backend.reset(0)[None, :].astype(np.float32)
     params = np.zeros(backend.spec.num_params, np.float32)
-    model = fresh_model(TrainConfig(task="moving"))
+    model = fresh_model(TrainConfig(task="moving", num_zones=4, cost_mode="entry"))
     actor, numpy_actor = LeanActor(model), NumpyActor(model)
     generator, rng = torch.Generator().manual_seed(0), sample_rng(0)
 

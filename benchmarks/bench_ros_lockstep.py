@@ -196,7 +196,7 @@ def _inference(rollout_actor: str) -> Any:
     from chpo_ros.policy_node import fresh_model
 
     torch.set_num_threads(1)
-    model = fresh_model(TrainConfig(task="moving"))
+    model = fresh_model(TrainConfig(task="moving", num_zones=4, cost_mode="entry"))
     if rollout_actor == "numpy":
         numpy_actor, rng = NumpyActor(model), sample_rng(0)
         return lambda obs: numpy_actor.act(obs, rng=rng)
@@ -260,7 +260,9 @@ def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[
     from chpo_ros.graph import training_graph
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-ros-lockstep-"))
-    train = {"rollout_steps": 60_000, "total_steps": 10**9, "torch_threads": 1,
+    # The 4-zone entry-cost Moving of the committed figures (the former defaults).
+    train = {"num_zones": 4, "cost_mode": "entry",
+             "rollout_steps": 60_000, "total_steps": 10**9, "torch_threads": 1,
              "executor": executor, "rollout_actor": rollout_actor}
     graph = training_graph("moving", num_envs=num_envs, out_dir=str(tmp / "run"), train=train,
                            sim={"stats_period": window, "executor": executor},
