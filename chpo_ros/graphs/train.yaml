@@ -13,6 +13,8 @@ nodes:
   params:
     out_dir: runs/ros_train
     task: moving
+    num_zones: 4          # the 4-zone, entry-cost Moving the sims serve (task_kwargs below)
+    cost_mode: entry
     seed: 0
     rollout_steps: 200
     total_steps: 40000
@@ -24,6 +26,8 @@ nodes:
   params:
     mode: train
     task: moving
+    num_zones: 4
+    cost_mode: entry
     seed: 0
     rollout_steps: 200
     total_steps: 40000

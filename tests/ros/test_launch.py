@@ -95,6 +95,13 @@ def test_shipped_training_and_evaluation_graphs_load() -> None:
     assert {k: v for k, v in policy.items() if k in train_fields} == {
         k: v for k, v in learner.items() if k in train_fields}
     assert [insts[f"/env_{i}/sim"].params["seed"] for i in range(4)] == [0, 1, 2, 3]
+    # The sims serve the task the policy's and learner's networks are built for.
+    import json
+
+    task_cfg = TrainConfig(**{k: v for k, v in learner.items()
+                              if k in ("task", "num_zones", "cost_mode", "zone_layout")})
+    sim_kwargs = json.loads(insts["/env_0/sim"].params["task_kwargs"])
+    assert {**task_cfg.task_kwargs(), "zone_layout": "uniform"} == sim_kwargs
     assert policy["wait_for_action_subscribers"] == 2 and policy["mode"] == "train"
     assert all(insts[f"/env_{i}/sim"].params["training_mode"] for i in range(4))
     data = training_graph("parking", num_envs=2, seed=3, train={"num_zones": 2})
