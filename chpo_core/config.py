@@ -186,6 +186,10 @@ class TrainConfig:
     cost_target_kl: float | None = None
     """Stop a cost update's passes once a minibatch's approximate KL (discrete + continuous)
     exceeds 1.5x this (None: no early stop; safety-starter-agents: 0.01)."""
+    cost_step_keep_reward: bool = False
+    """Option (not in the paper; off = Eq. 13): a cost update's actor gradient loses its
+    component that conflicts with the reward surrogate's gradient, so that to first order it
+    lowers cost without lowering reward (the reverse of cost_step_projection)."""
     cost_min_episodes: int = 10
     """Fewest episodes of the current epoch for the cost estimate; else a window is used."""
     cost_window: int = 20
@@ -421,6 +425,10 @@ class TrainConfig:
                              f"{self.switch_margin_anneal}")
         if self.cost_gae_lambda is not None and not 0 <= self.cost_gae_lambda <= 1:
             raise ValueError(f"cost_gae_lambda must be in [0, 1], got {self.cost_gae_lambda}")
+        if self.cost_step_keep_reward and (self.cost_step_projection
+                                           or self.cost_step_reward_weight):
+            raise ValueError("cost_step_keep_reward excludes cost_step_projection and "
+                             "cost_step_reward_weight, got cost_step_keep_reward=True")
         if not (self.cost_value_scale > 0 and math.isfinite(self.cost_value_scale)):
             raise ValueError(f"cost_value_scale must be finite and > 0, got "
                              f"{self.cost_value_scale}")

@@ -155,3 +155,30 @@ def test_cost_gae_lambda_changes_the_cost_advantages_only():
     np.testing.assert_array_equal(batch_other.advantages_costs[:, 0], expected.reshape(-1))
     with pytest.raises(ValueError, match="cost_gae_lambda"):
         tiny(cost_gae_lambda=1.5)
+
+
+def test_cost_step_keep_reward_removes_the_conflict_with_the_reward_gradient():
+    # With A_c := A_r the cost step (-A_c) is the exact opposite of the reward step: its
+    # whole actor gradient conflicts with the reward's, so the projection leaves the actors
+    # (almost) unmoved, while the plain cost step moves them. The critics train either way.
+    from chpo_core.networks import DISCRETE_ACTOR, REWARD_CRITIC
+
+    def actor_change(keep: bool) -> tuple[float, float]:
+        algo = CHPO(tiny(cost_step_keep_reward=keep, update_epochs=1, minibatch_size=64))
+        batch = collect(algo)
+        batch = batch._replace(advantages_costs=batch.advantages_reward[:, None].copy())
+        before = [w[DISCRETE_ACTOR].clone() for w in algo.model.net.weights]
+        critic = [w[REWARD_CRITIC].clone() for w in algo.model.net.weights]
+        algo.update(batch, COST)
+        moved = sum(float((w[DISCRETE_ACTOR].detach() - b).abs().sum())
+                    for w, b in zip(algo.model.net.weights, before, strict=True))
+        critic_moved = sum(float((w[REWARD_CRITIC].detach() - b).abs().sum())
+                           for w, b in zip(algo.model.net.weights, critic, strict=True))
+        return moved, critic_moved
+
+    plain, plain_critic = actor_change(False)
+    kept, kept_critic = actor_change(True)
+    assert plain > 0 and plain_critic > 0 and kept_critic > 0
+    assert kept < 0.05 * plain
+    with pytest.raises(ValueError, match="cost_step_keep_reward"):
+        tiny(cost_step_keep_reward=True, cost_step_projection=True)

@@ -294,12 +294,15 @@ class CHPO:
                         + cfg.value_coef * (loss_reward_critic + loss_cost_critics)
                         - cfg.entropy_coef * entropy)
                 self.optimizer.zero_grad(set_to_none=True)
-                if cfg.cost_step_projection and branch.cost_update:
+                if (cfg.cost_step_projection or cfg.cost_step_keep_reward) and branch.cost_update:
                     a_r = (normalize(adv_reward[idx]) if cfg.normalize_advantages
                            else adv_reward[idx])
                     reward_loss = (clipped_surrogate_loss(ratio_d, a_r, cfg.clip_ratio)
                                    + clipped_surrogate_loss(ratio_c, a_r, cfg.clip_ratio))
-                    self._backward_with_projection(loss, reward_loss)
+                    if cfg.cost_step_keep_reward:
+                        self._backward_keeping_reward(loss, reward_loss)
+                    else:
+                        self._backward_with_projection(loss, reward_loss)
                 else:
                     loss.backward()
                 self.model.net.clip_member_grads(cfg.max_grad_norm, actor_extra)
@@ -344,6 +347,25 @@ class CHPO:
         g_s = project_conflict(actor_p, g_s)
         for p, a, b in zip(params, g_p, g_s, strict=True):
             p.grad = a + b
+
+    def _backward_keeping_reward(self, loss: torch.Tensor, reward_loss: torch.Tensor) -> None:
+        """Gradients of ``loss`` (the cost step, Eq. 13, with the critics' regression) whose
+        actor part loses its component that conflicts with the reward surrogate's gradient
+        (the ``cost_step_keep_reward`` option): to first order the step does not lower the
+        reward surrogate, so slowing down everywhere, which lowers cost and reward alike, is
+        taken out of it. The critics' part is unchanged."""
+        params = [p for p in self.model.parameters() if p.requires_grad]
+        cost = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
+        reward = torch.autograd.grad(reward_loss, params, allow_unused=True)
+        g_c = [g if g is not None else torch.zeros_like(p) for g, p in zip(cost, params,
+                                                                            strict=True)]
+        g_r = [g if g is not None else torch.zeros_like(p) for g, p in zip(reward, params,
+                                                                              strict=True)]
+        actor_c = [self._actor_part(p, g) for p, g in zip(params, g_c, strict=True)]
+        actor_r = [self._actor_part(p, g) for p, g in zip(params, g_r, strict=True)]
+        kept = project_conflict(actor_r, actor_c)
+        for p, full, actor, new in zip(params, g_c, actor_c, kept, strict=True):
+            p.grad = full - actor + new
 
     def _actor_part(self, param: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
         """``grad`` with the critics' ensemble members zeroed (the log-std is an actor's)."""
