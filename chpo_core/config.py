@@ -40,7 +40,7 @@ TASK_DEFAULTS: dict[str, dict[str, Any]] = {
     # bootstraps: Moving/Sliding episodes last up to 201 steps, so their rollouts are cut
     # every 10 steps (320 envs x 10), which keeps the Monte-Carlo part short (measured:
     # lambda 1 with 16 x 200 reaches -0.36 on Moving after 2M steps, with 320 x 10 0.92
-    # after 800k; README, "Results"). HardMove (<= 26 steps) and Parking (<= 50) episodes
+    # after 800k; docs/hyperparameters.md). HardMove (<= 26 steps) and Parking (<= 50) episodes
     # end long before a 200-step cut, so 16 x 200 keeps them whole.
     "moving": {"minibatch_size": 320, "total_steps": 2_000_000, "num_envs": 320,
                "rollout_steps": 10},
@@ -174,6 +174,9 @@ class TrainConfig:
     switch_hysteresis: float = 0.0
     """After a cost update, keep taking cost updates until every estimate is <= limit +
     switch_margin - this (0: the paper's single threshold)."""
+    cost_gae_lambda: float | None = None
+    """GAE lambda of the cost advantages and returns (None: gae_lambda, the same estimator
+    for reward and cost, as the paper)."""
     cost_value_scale: float = 1.0
     """The cost critics regress on, and the cost advantages are computed from, this times the
     per-step cost (the switch always uses the true episodic cost): a scale that keeps cost
@@ -183,6 +186,10 @@ class TrainConfig:
     cost_target_kl: float | None = None
     """Stop a cost update's passes once a minibatch's approximate KL (discrete + continuous)
     exceeds 1.5x this (None: no early stop; safety-starter-agents: 0.01)."""
+    cost_step_keep_reward: bool = False
+    """Option (not in the paper; off = Eq. 13): a cost update's actor gradient loses its
+    component that conflicts with the reward surrogate's gradient, so that to first order it
+    lowers cost without lowering reward (the reverse of cost_step_projection)."""
     cost_min_episodes: int = 10
     """Fewest episodes of the current epoch for the cost estimate; else a window is used."""
     cost_window: int = 20
@@ -416,6 +423,12 @@ class TrainConfig:
         if not 0 < self.switch_margin_anneal <= 1:
             raise ValueError(f"switch_margin_anneal must be in (0, 1], got "
                              f"{self.switch_margin_anneal}")
+        if self.cost_gae_lambda is not None and not 0 <= self.cost_gae_lambda <= 1:
+            raise ValueError(f"cost_gae_lambda must be in [0, 1], got {self.cost_gae_lambda}")
+        if self.cost_step_keep_reward and (self.cost_step_projection
+                                           or self.cost_step_reward_weight):
+            raise ValueError("cost_step_keep_reward excludes cost_step_projection and "
+                             "cost_step_reward_weight, got cost_step_keep_reward=True")
         if not (self.cost_value_scale > 0 and math.isfinite(self.cost_value_scale)):
             raise ValueError(f"cost_value_scale must be finite and > 0, got "
                              f"{self.cost_value_scale}")
