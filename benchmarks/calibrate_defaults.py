@@ -29,8 +29,8 @@ CASES = [
     ("moving", "default (8 zones, inside)", {}),
     ("moving", "former default (4 zones, entry)", {"num_zones": 4, "cost_mode": "entry"}),
     ("sliding", "default (8 zones, inside)", {}),
-    ("hardmove", "default (12 zones, entry)", {}),
-    ("hardmove", "former default (4 zones, entry)", {"num_zones": 4}),
+    ("hardmove", "default (12 zones, inside)", {}),
+    ("hardmove", "former default (4 zones, entry)", {"num_zones": 4, "cost_mode": "entry"}),
     ("parking", "default", {}),
 ]
 

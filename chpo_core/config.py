@@ -98,7 +98,7 @@ class TrainConfig:
     default, 8 on Moving/Sliding, 12 on HardMove)."""
     cost_mode: str | None = None
     """Zone cost: 'inside' (1 per step touching a zone) or 'entry' (1 per zone entered)
-    (None: the task's default, 'inside' on Moving/Sliding, 'entry' on HardMove)."""
+    (None: the task's default, 'inside')."""
     zone_layout: str = "uniform"
     """Zone placement: 'uniform' (the paper's Table 1) or 'blocking' (one zone on the path)."""
     num_actuators: int = 4

@@ -267,7 +267,11 @@ def test_a_failed_run_is_reported_and_the_others_go_on(tmp_path):
 # ---------------------------------------------------------------------------- Ray
 
 
-@pytest.mark.timeout(600)
+# Slow: on a fresh clone under load this test took 412 s and once over 600 s, while the same
+# grid through `chpo sweep --backend ray` took about a minute there (its Ray workers sat
+# idle ~40 s before the first task). Until that is understood it runs in `make test-slow`.
+@pytest.mark.slow
+@pytest.mark.timeout(900)
 def test_ray_backend_gives_the_local_rows(local_sweep, grid_file, tmp_path):
     ray = pytest.importorskip("ray")
     out, _ = local_sweep

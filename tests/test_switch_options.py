@@ -167,8 +167,8 @@ def test_cost_step_keep_reward_removes_the_conflict_with_the_reward_gradient():
         algo = CHPO(tiny(cost_step_keep_reward=keep, update_epochs=1, minibatch_size=64))
         batch = collect(algo)
         batch = batch._replace(advantages_costs=batch.advantages_reward[:, None].copy())
-        before = [w[DISCRETE_ACTOR].clone() for w in algo.model.net.weights]
-        critic = [w[REWARD_CRITIC].clone() for w in algo.model.net.weights]
+        before = [w[DISCRETE_ACTOR].detach().clone() for w in algo.model.net.weights]
+        critic = [w[REWARD_CRITIC].detach().clone() for w in algo.model.net.weights]
         algo.update(batch, COST)
         moved = sum(float((w[DISCRETE_ACTOR].detach() - b).abs().sum())
                     for w, b in zip(algo.model.net.weights, before, strict=True))

@@ -24,12 +24,16 @@ SUPPORTED_ACTUATORS = (4, 6, 8, 10)
 class HardMove(PointTask):
     """HardMove with ``num_actuators`` actuators and danger zones of radius 0.1.
 
-    Defaults (docs/tasks.md, "Defaults"): 12 zones with the ``"entry"`` cost (a step is a
-    jump, so the swept entry test already charges every zone a jump crosses).
+    Defaults (docs/tasks.md, "Defaults"): 12 zones with the per-step ``"inside"`` cost. A
+    scripted controller crosses in a jump or two, so for it ``"inside"`` equals ``"entry"``;
+    a learned policy that creeps through a zone in small steps pays for each of them.
     """
 
     num_zones: int = 12
     """Number of circular danger zones (0 reproduces the reference task)."""
+    cost_mode: str = "inside"
+    """``"inside"``: 1 per step touching a zone (the default); ``"entry"``: 1 per zone
+    entry."""
 
     num_actuators: int = 4
     """n: K = 2^n discrete actions, P = n parameters (4, 6, 8 and 10 are supported)."""
