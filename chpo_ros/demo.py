@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     from chpo_core.config import TrainConfig
     from chpo_core.evaluation import eval_seed, evaluate
     from chpo_core.tasks import make_task
-    from chpo_ros.graph import evaluation_graph, training_graph
+    from chpo_ros.graph import TASK_FIELDS, evaluation_graph, training_graph
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--run", default="runs/demo", help="headless run folder to continue")
@@ -157,7 +157,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nROS 2: continuing {checkpoint} (epoch {start_epoch}) through the nodes: "
           f"{args.num_envs} lockstep sim(s) + policy + recorder + learner, {args.epochs} "
           f"epoch(s) = {steps:,} env steps", flush=True)
-    graph = training_graph(task, num_envs=args.num_envs, seed=SIM_SEED, out_dir=str(train_dir))
+    # The sims serve the run's own task (its zones and cost), not the task's defaults.
+    task_fields = {k: config[k] for k in TASK_FIELDS if k != "task" and config.get(k) is not None}
+    graph = training_graph(task, num_envs=args.num_envs, seed=SIM_SEED, out_dir=str(train_dir),
+                           train=task_fields)
     for node in graph["nodes"]:
         exe, params = node["executable"], node["params"]
         if exe == "chpo-learner":

@@ -24,7 +24,10 @@ REPO = Path(__file__).resolve().parents[2]
 def test_demo_continues_a_headless_run_through_the_nodes_and_evaluates_it(tmp_path, ros_env
                                                                           ) -> None:
     run, out = tmp_path / "demo", tmp_path / "demo" / "ros"
-    train(TrainConfig(task="moving", total_steps=800, num_envs=4, rollout_steps=100, seed=0),
+    # make demo's own Moving (4 zones, entry cost), not the task's defaults: the sims must
+    # serve the run's task.
+    train(TrainConfig(task="moving", num_zones=4, cost_mode="entry", total_steps=800,
+                      num_envs=4, rollout_steps=100, seed=0),
           run, progress=False, evaluate_at_end=False, tensorboard=False)
     before = load_checkpoint(run / "checkpoint.pt")["counters"]
     proc = subprocess.run(
