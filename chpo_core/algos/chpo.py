@@ -336,12 +336,7 @@ class CHPO:
         Only the actors see the reward surrogate, so its gradient is zero on the critics'
         ensemble slices and the projection acts on the actors alone.
         """
-        params = [p for p in self.model.parameters() if p.requires_grad]
-        primary = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
-        secondary = torch.autograd.grad(reward_loss, params, allow_unused=True)
-        zeros = [torch.zeros_like(p) for p in params]
-        g_p = [g if g is not None else z for g, z in zip(primary, zeros, strict=True)]
-        g_s = [g if g is not None else z for g, z in zip(secondary, zeros, strict=True)]
+        params, g_p, g_s = self._two_gradients(loss, reward_loss)
         # The critics' part of g_p must not enter the projection: mask it out.
         actor_p = [self._actor_part(p, g) for p, g in zip(params, g_p, strict=True)]
         g_s = project_conflict(actor_p, g_s)
@@ -354,18 +349,24 @@ class CHPO:
         (the ``cost_step_keep_reward`` option): to first order the step does not lower the
         reward surrogate, so slowing down everywhere, which lowers cost and reward alike, is
         taken out of it. The critics' part is unchanged."""
-        params = [p for p in self.model.parameters() if p.requires_grad]
-        cost = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
-        reward = torch.autograd.grad(reward_loss, params, allow_unused=True)
-        g_c = [g if g is not None else torch.zeros_like(p) for g, p in zip(cost, params,
-                                                                            strict=True)]
-        g_r = [g if g is not None else torch.zeros_like(p) for g, p in zip(reward, params,
-                                                                              strict=True)]
+        params, g_c, g_r = self._two_gradients(loss, reward_loss)
         actor_c = [self._actor_part(p, g) for p, g in zip(params, g_c, strict=True)]
         actor_r = [self._actor_part(p, g) for p, g in zip(params, g_r, strict=True)]
         kept = project_conflict(actor_r, actor_c)
         for p, full, actor, new in zip(params, g_c, actor_c, kept, strict=True):
             p.grad = full - actor + new
+
+    def _two_gradients(self, first: torch.Tensor, second: torch.Tensor
+                       ) -> tuple[list[torch.Tensor], list[torch.Tensor], list[torch.Tensor]]:
+        """The trainable parameters and the gradients of two losses over them (zeros where a
+        loss does not depend on a parameter)."""
+        params: list[torch.Tensor] = [p for p in self.model.parameters() if p.requires_grad]
+        grads_a = torch.autograd.grad(first, params, retain_graph=True, allow_unused=True)
+        grads_b = torch.autograd.grad(second, params, allow_unused=True)
+        zeros = [torch.zeros_like(p) for p in params]
+        return (params,
+                [g if g is not None else z for g, z in zip(grads_a, zeros, strict=True)],
+                [g if g is not None else z for g, z in zip(grads_b, zeros, strict=True)])
 
     def _actor_part(self, param: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
         """``grad`` with the critics' ensemble members zeroed (the log-std is an actor's)."""
