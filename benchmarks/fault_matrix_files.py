@@ -47,6 +47,7 @@ sys.path.insert(0, str(ROOT))
 
 import torch  # noqa: E402
 
+from benchmarks.provenance import git_commit  # noqa: E402
 from chpo_core.checkpoint import save_checkpoint, sha256_of  # noqa: E402
 from chpo_core.cli import main as chpo  # noqa: E402
 from chpo_core.config import TrainConfig  # noqa: E402
@@ -632,14 +633,6 @@ def markdown(command: str, seconds: float) -> str:
             lines.append(f"* {'' if c.handled else '**MISHANDLED** '}{c.name}: {seen}")
         lines.append("")
     return "\n".join(lines)
-
-
-def git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
-                              capture_output=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def main(argv: list[str] | None = None) -> int:

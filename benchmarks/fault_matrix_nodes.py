@@ -48,6 +48,9 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from benchmarks.provenance import git_commit  # noqa: E402
+
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 100)))
 os.environ.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="fault_matrix_logs_"))
@@ -317,14 +320,6 @@ def flood_case(g: Graph, progress: int) -> dict[str, Any]:
             "tried": sent, "handled": sent if ok else 0, "lost": lost, "continues": continues,
             "fallbacks": grew(before, end, "sim_fallbacks"), "sim_saw": sim_saw,
             "recorder_saw": recorder_saw}
-
-
-def git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
-                              capture_output=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def report(rows: list[dict[str, Any]], args: argparse.Namespace, g: Graph) -> str:
