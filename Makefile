@@ -80,10 +80,10 @@ $(STAMP): $(MSG_STAMP) pyproject.toml $(PKG_INITS)
 	touch $@
 
 # Headless CHPO training + eval (chpo_core.demo), then the same run continued and evaluated
-# through the ROS 2 nodes (chpo_ros.demo: sims, policy, recorder, learner via chpo-launch).
+# through the ROS 2 nodes (chpo_ros.tools.ros_demo: sims, policy, recorder, learner via chpo-launch).
 demo: $(STAMP)
 	$(ROS_ENV) $(PY) -m chpo_core.demo --out runs/demo
-	$(ROS_ENV) $(SHM_CLEAN) $(PY) -m chpo_ros.demo --run runs/demo --out runs/demo/ros
+	$(ROS_ENV) $(SHM_CLEAN) $(PY) -m chpo_ros.tools.ros_demo --run runs/demo --out runs/demo/ros
 
 test: $(STAMP)
 	$(ROS_ENV) $(SHM_CLEAN) $(PY) -m pytest -q -m "not slow" $(PYTEST_ARGS)

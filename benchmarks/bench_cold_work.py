@@ -8,7 +8,7 @@ stochastic, a fresh Moving network, one torch thread), of the sim's env step
 (``chpo_core.numpy_actor.NumpyActor.act``, ``rollout_actor="numpy"``: the same
 distribution, numpy floats). Each call is preceded by nothing, by a ``sleep`` or by a busy
 wait of the same length. ``--cpu-latency-us 0`` holds a CPU wake-up latency request
-(``chpo_ros.cpu_latency``, needs root) for the whole run.
+(``chpo_ros.launch.cpu_latency``, needs root) for the whole run.
 
     .venv/bin/python benchmarks/bench_cold_work.py [--calls 3000] [--cpu-latency-us 0]
 """
@@ -29,9 +29,9 @@ sys.path.insert(0, str(ROOT))
 
 from chpo_core.config import TrainConfig  # noqa: E402
 from chpo_core.numpy_actor import NumpyActor, sample_rng  # noqa: E402
-from chpo_ros.cpu_latency import hold_cpu_latency  # noqa: E402
-from chpo_ros.policy_core import LeanActor  # noqa: E402
-from chpo_ros.policy_node import fresh_model  # noqa: E402
+from chpo_ros.launch.cpu_latency import hold_cpu_latency  # noqa: E402
+from chpo_ros.logic.policy import LeanActor  # noqa: E402
+from chpo_ros.nodes.policy_node import fresh_model  # noqa: E402
 from sim_nodes.backends import TaskBackend  # noqa: E402
 
 GAPS = [("nothing", None, 0.0), ("sleep 0.2 ms", "sleep", 2e-4), ("sleep 1 ms", "sleep", 1e-3),

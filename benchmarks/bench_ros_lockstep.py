@@ -90,9 +90,9 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
     import rclpy
     from chpo_msgs.msg import HybridAction, Observation
 
-    from chpo_ros import conversions as cv
-    from chpo_ros.interfaces import CONTROL
-    from chpo_ros.runtime import make_executor
+    from chpo_ros.messages import conversions as cv
+    from chpo_ros.messages.topics import CONTROL
+    from chpo_ros.nodes.runtime import make_executor
 
     rclpy.init()
     node = rclpy.create_node(f"bench_{role}")
@@ -192,8 +192,8 @@ def _inference(rollout_actor: str) -> Any:
 
     from chpo_core.config import TrainConfig
     from chpo_core.numpy_actor import NumpyActor, sample_rng
-    from chpo_ros.policy_core import LeanActor
-    from chpo_ros.policy_node import fresh_model
+    from chpo_ros.logic.policy import LeanActor
+    from chpo_ros.nodes.policy_node import fresh_model
 
     torch.set_num_threads(1)
     model = fresh_model(TrainConfig(task="moving", num_zones=4, cost_mode="entry"))
@@ -257,7 +257,7 @@ def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[
               composed: bool = False, rollout_actor: str = "torch") -> dict[str, Any]:
     import yaml
 
-    from chpo_ros.graph import training_graph
+    from chpo_ros.launch.graph import training_graph
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-ros-lockstep-"))
     # The 4-zone entry-cost Moving of the committed figures (the former defaults).
@@ -275,7 +275,7 @@ def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[
     path = tmp / "graph.yaml"
     path.write_text(yaml.safe_dump(graph))
     duration = 2 * window + 0.5 * window  # warm-up window, measured window, margin
-    cmd = [sys.executable, "-m", "chpo_ros.launch", str(path), "--duration", str(duration)]
+    cmd = [sys.executable, "-m", "chpo_ros.launch.launcher", str(path), "--duration", str(duration)]
     if composed:
         cmd += ["--composed", "--executor", executor]
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
@@ -543,7 +543,7 @@ def main() -> int:
     runs = []
     for _ in range(opts.repeat):
         for setting in settings:
-            from chpo_ros.cpu_latency import hold_cpu_latency
+            from chpo_ros.launch.cpu_latency import hold_cpu_latency
 
             with hold_cpu_latency(setting):
                 runs.append(run_all(opts, env, setting))

@@ -234,8 +234,8 @@ def checkpoint_areas(template: Path, tmp: Path) -> None:
 
 def ros_available() -> bool:
     try:
-        import chpo_ros.learner_node
-        import chpo_ros.policy_node  # noqa: F401
+        import chpo_ros.nodes.learner_node
+        import chpo_ros.nodes.policy_node  # noqa: F401
     except ImportError:
         return False
     return True
@@ -246,8 +246,8 @@ def ros_checkpoint_cases(name: str, path: Path, data: bytes | None, good: bytes)
     ``PolicyUpdate`` steps (``PolicyNode._on_update``: verify, compare the network, swap)."""
     from chpo_core.algos import CHPO
     from chpo_core.policy import HybridActorCritic
-    from chpo_ros.learner_node import load_resumed, resume_checkpoint, resumed_config
-    from chpo_ros.policy_node import verified_state
+    from chpo_ros.nodes.learner_node import load_resumed, resume_checkpoint, resumed_config
+    from chpo_ros.nodes.policy_node import verified_state
 
     def learner() -> str:
         state = resume_checkpoint(str(path))
@@ -525,16 +525,16 @@ def action_case(area: str, name: str, call: Callable[[], Any], field: str) -> No
 
 def sim_source_area() -> None:
     try:
-        from chpo_ros.conversions import ActionData
+        from chpo_ros.messages.conversions import ActionData
         from sim_nodes.backends import TaskBackend
-        from sim_nodes.core import LockstepCore, RealtimeCore
+        from sim_nodes.loop import LockstepLoop, RealtimeLoop
     except ImportError as err:
         print(f"  (sim area skipped: {err})")
         return
     from chpo_core.tasks import make_task
 
     for source in (3, 4, 7, 100, 255):
-        core = LockstepCore(TaskBackend(make_task("moving")), action_timeout=1.0)
+        core = LockstepLoop(TaskBackend(make_task("moving")), action_timeout=1.0)
         core.reset(0, now=0.0)
         e, s = core.current
         out = core.on_action(ActionData(e, s, 1, np.full(2, 0.3, np.float32), source=source),
@@ -544,7 +544,7 @@ def sim_source_area() -> None:
         record("actions: sim, unknown source (lockstep)", f"source {source}", ok,
                f"fallback {out[0].fallback_applied}, rejected {out[0].action_rejected}, "
                f"counted {core.stats.actions_rejected}: {core.stats.last_rejection}")
-        rt = RealtimeCore(TaskBackend(make_task("moving")), action_timeout=1.0)
+        rt = RealtimeLoop(TaskBackend(make_task("moving")), action_timeout=1.0)
         rt.reset(0, now=0.0)
         e, s = rt.current
         rt.on_action(ActionData(e, s, 1, np.full(2, 0.3, np.float32), source=source), 0.0)

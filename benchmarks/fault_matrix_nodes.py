@@ -64,13 +64,13 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
 
-from chpo_ros import conversions as cv  # noqa: E402
-from chpo_ros import interfaces as itf  # noqa: E402
-from chpo_ros.learner_node import LearnerNode  # noqa: E402
-from chpo_ros.policy_node import PolicyNode  # noqa: E402
-from chpo_ros.recorder import INPUT_QOS, RecorderNode  # noqa: E402
-from chpo_ros.runtime import make_executor  # noqa: E402
-from chpo_ros.wire import encode_action, encode_observation, encode_transition  # noqa: E402
+from chpo_ros.messages import conversions as cv  # noqa: E402
+from chpo_ros.messages import topics as itf  # noqa: E402
+from chpo_ros.messages.wire import encode_action, encode_observation, encode_transition  # noqa: E402
+from chpo_ros.nodes.learner_node import LearnerNode  # noqa: E402
+from chpo_ros.nodes.policy_node import PolicyNode  # noqa: E402
+from chpo_ros.nodes.recorder_node import INPUT_QOS, RecorderNode  # noqa: E402
+from chpo_ros.nodes.runtime import make_executor  # noqa: E402
 from sim_nodes.sim_node import SimNode  # noqa: E402
 
 NS, ENV = "/env_0", "env_0"
@@ -192,7 +192,7 @@ class Graph:
 
     def spec(self) -> int:
         spec = self.sim.backend.spec
-        other = cv.SpecInfo(**{**spec.__dict__, "obs_dim": spec.obs_dim + 1,
+        other = cv.TaskSpecData(**{**spec.__dict__, "obs_dim": spec.obs_dim + 1,
                                "obs_low": np.zeros(0, np.float32),
                                "obs_high": np.zeros(0, np.float32)})
         self.spec_pub.publish(cv.build_task_spec(other))

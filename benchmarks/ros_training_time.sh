@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Wall time of chpo_ros/graphs/train.yaml (Moving, 4 lockstep sims x 200 steps, 50 epochs,
+# Wall time of chpo_ros/launch/graphs/train.yaml (Moving, 4 lockstep sims x 200 steps, 50 epochs,
 # 40,000 env steps) through the nodes, as processes with the torch actor (the default) and
 # composed with the numpy actor (the fast configuration), each beside the headless
 # `chpo train` run it must equal; then checks that each pair's final weights and every
@@ -29,9 +29,9 @@ for actor in torch numpy; do
     --rollout-steps 200 --total-steps 40000 --torch-threads 1 --rollout-actor $actor \
     --no-progress --out "$out/headless_$actor"
 done
-timed nodes_processes_torch "$BIN/chpo-launch" chpo_ros/graphs/train.yaml \
+timed nodes_processes_torch "$BIN/chpo-launch" chpo_ros/launch/graphs/train.yaml \
   -p learner.out_dir="$out/nodes_processes_torch" -p recorder.bag_path="$out/bag_torch"
-timed nodes_composed_numpy "$BIN/chpo-launch" chpo_ros/graphs/train.yaml --composed \
+timed nodes_composed_numpy "$BIN/chpo-launch" chpo_ros/launch/graphs/train.yaml --composed \
   -p policy.rollout_actor=numpy -p learner.rollout_actor=numpy \
   -p learner.out_dir="$out/nodes_composed_numpy" -p recorder.bag_path="$out/bag_numpy"
 

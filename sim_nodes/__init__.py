@@ -1,7 +1,7 @@
 """sim_nodes: environment servers speaking the chpo_msgs loop contract (docs/ros.md).
 
-* :mod:`sim_nodes.core`: the ROS-free lockstep / real-time state machines (``LockstepCore``,
-  ``RealtimeCore``) over an environment backend;
+* :mod:`sim_nodes.loop`: the ROS-free lockstep / real-time state machines (``LockstepLoop``,
+  ``RealtimeLoop``) over an environment backend;
 * :mod:`sim_nodes.backends`: backends for ``chpo_core`` tasks and Gymnasium envs;
 * :mod:`sim_nodes.env_server`: the thin rclpy node shared by the sim and the bridge;
 * :mod:`sim_nodes.sim_node` (``chpo-sim``), :mod:`sim_nodes.gym_bridge`

@@ -1,6 +1,6 @@
 """Environment backends behind the sim node: one env, one step at a time, no ROS.
 
-A backend has a :class:`~chpo_ros.conversions.SpecInfo` ``spec`` and three methods:
+A backend has a :class:`~chpo_ros.messages.conversions.TaskSpecData` ``spec`` and three methods:
 
 * ``reset(seed) -> obs (D,) float32``: a new episode (``seed=None`` continues the RNG stream);
 * ``check_action(k, p) -> (k, p)``: the action to apply, or ``ValueError`` naming the bad
@@ -25,7 +25,7 @@ from typing import Any, NamedTuple, Protocol, cast
 import numpy as np
 
 from chpo_core.tasks import HybridTask, HybridVectorEnv, make_task, validate_action
-from chpo_ros.conversions import SpecInfo
+from chpo_ros.messages.conversions import TaskSpecData
 
 
 class StepResult(NamedTuple):
@@ -44,7 +44,7 @@ class StepResult(NamedTuple):
 class EnvBackend(Protocol):
     """What the sim cores need from an environment (see the module docstring)."""
 
-    spec: SpecInfo
+    spec: TaskSpecData
 
     def reset(self, seed: int | None) -> np.ndarray: ...
 
@@ -82,7 +82,7 @@ class TaskBackend:
                  max_episode_steps: int = 0, step_period: float | None = None):
         self.task = task
         self.env = HybridVectorEnv(task, num_envs=1, autoreset=True)
-        self.spec = SpecInfo.from_core(task.spec, cost_limits=cost_limits,
+        self.spec = TaskSpecData.from_core(task.spec, cost_limits=cost_limits,
                                        max_episode_steps=max_episode_steps,
                                        step_period=step_period)
         self._k = np.zeros(1, dtype=np.int64)
@@ -206,7 +206,7 @@ class GymBackend:
         limits = np.ones(len(names)) if cost_limits is None else np.asarray(cost_limits, float)
         if limits.shape == (1,) and len(names) != 1:
             limits = np.full(len(names), limits[0])
-        self.spec = SpecInfo(
+        self.spec = TaskSpecData(
             task_name=name or str(getattr(getattr(env, "spec", None), "id", type(env).__name__)),
             obs_dim=obs_dim, num_discrete=k, num_params=p, param_mask=mask,
             param_low=self._low.astype(np.float32), param_high=self._high.astype(np.float32),

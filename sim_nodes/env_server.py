@@ -2,7 +2,7 @@
 
 It publishes the latched ``task_spec``, publishes ``observation``, subscribes to ``action``
 and serves ``reset_task`` (all relative names), and delegates every decision to
-:class:`~sim_nodes.core.LockstepCore` or :class:`~sim_nodes.core.RealtimeCore`.
+:class:`~sim_nodes.loop.LockstepLoop` or :class:`~sim_nodes.loop.RealtimeLoop`.
 
 Start-up gate: the first observation is published only once ``wait_for_subscribers``
 subscriptions have matched the observation publisher and (lockstep) ``wait_for_action_
@@ -23,17 +23,17 @@ from chpo_msgs.srv import ResetTask
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 
-from chpo_ros import interfaces as itf
-from chpo_ros.conversions import (
+from chpo_ros.messages import topics as itf
+from chpo_ros.messages.conversions import (
     ObservationData,
     build_observation,
     build_task_spec,
 )
-from chpo_ros.params import declare_config, option, update_config
-from chpo_ros.runtime import FLUSH_TIMEOUT_S, ChpoNode
-from chpo_ros.wire import decode_action, encode_observation
+from chpo_ros.messages.wire import decode_action, encode_observation
+from chpo_ros.nodes.params import declare_config, option, update_config
+from chpo_ros.nodes.runtime import FLUSH_TIMEOUT_S, ChpoNode
 from sim_nodes.backends import EnvBackend
-from sim_nodes.core import LockstepCore, RealtimeCore
+from sim_nodes.loop import LockstepLoop, RealtimeLoop
 
 GATE_PERIOD_S = 0.02
 MAX_SEED = 2**31 - 1
@@ -118,7 +118,7 @@ class EnvServerNode(ChpoNode):
         self.backend = make_backend(self.cfg)
         cfg, spec = self.cfg, self.backend.spec
         self.frame_id = self.get_namespace().strip("/") or self.get_name()
-        core_cls = LockstepCore if cfg.lockstep else RealtimeCore
+        core_cls = LockstepLoop if cfg.lockstep else RealtimeLoop
         first_id = cfg.first_episode_id if cfg.first_episode_id >= 0 else time.time_ns() // 1000
         self.core = core_cls(self.backend, action_timeout=cfg.effective_timeout,
                              max_episode_steps=cfg.max_episode_steps,
@@ -129,7 +129,8 @@ class EnvServerNode(ChpoNode):
                                               qos_overriding_options=itf.QOS_OVERRIDES)
         self.obs_pub = self.create_publisher(Observation, itf.OBSERVATION, itf.CONTROL,
                                              qos_overriding_options=itf.QOS_OVERRIDES)
-        # raw: the callback gets the serialised sample, decoded by chpo_ros.wire (no message
+        # raw: the callback gets the serialised sample, decoded by chpo_ros.messages.wire (no
+        # message
         # objects on the per-step path; docs/ros.md, "Lockstep speed")
         self.action_sub = self.create_subscription(
             HybridAction, itf.ACTION, self._on_action, itf.CONTROL,
@@ -156,7 +157,8 @@ class EnvServerNode(ChpoNode):
 
     def _publish(self, items: Iterable[ObservationData], as_message: bool = False
                  ) -> Observation | None:
-        """Publish ``items`` (serialised by ``chpo_ros.wire``); with ``as_message`` the last
+        """Publish ``items`` (serialised by ``chpo_ros.messages.wire``); with ``as_message`` the
+        last
         one is also returned as a message (the ``reset_task`` response)."""
         msg = None
         stamp = self._now_ns()
@@ -270,7 +272,7 @@ class EnvServerNode(ChpoNode):
         if new.effective_timeout != self.cfg.effective_timeout:
             self.cfg = new
             self.core.action_timeout = new.effective_timeout
-            if isinstance(self.core, LockstepCore):
+            if isinstance(self.core, LockstepLoop):
                 self.core.set_action_timeout(new.effective_timeout)
             if self.core.started:
                 self._make_step_timer()

@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from chpo_ros.params import describe, option
-from chpo_ros.runtime import main_for
+from chpo_ros.nodes.params import describe, option
+from chpo_ros.nodes.runtime import main_for
 from sim_nodes.backends import GymBackend, make_gym_env, parse_kwargs
 from sim_nodes.env_server import EnvServerNode, ServerConfig
 

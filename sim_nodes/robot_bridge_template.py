@@ -31,9 +31,9 @@ from typing import Any
 import numpy as np
 
 from chpo_core.tasks import validate_action
-from chpo_ros.conversions import SpecInfo
-from chpo_ros.params import describe, option
-from chpo_ros.runtime import main_for
+from chpo_ros.messages.conversions import TaskSpecData
+from chpo_ros.nodes.params import describe, option
+from chpo_ros.nodes.runtime import main_for
 from sim_nodes.backends import StepResult
 from sim_nodes.env_server import EnvServerNode, ServerConfig
 
@@ -87,7 +87,7 @@ class RobotBackend:
         self.actuate_in_step = cfg.lockstep
         self.rng = np.random.default_rng()
         self._prev_distance = 0.0
-        self.spec = SpecInfo(
+        self.spec = TaskSpecData(
             task_name=cfg.robot_name, obs_dim=2, num_discrete=2, num_params=1,
             param_mask=np.array([[True], [False]]),          # HOLD ignores p
             param_low=np.array([-1.0], np.float32), param_high=np.array([1.0], np.float32),

@@ -16,8 +16,8 @@ from typing import Any
 
 from chpo_core.tasks import TASK_NAMES
 from chpo_core.tasks.zones import COST_MODES, LAYOUTS
-from chpo_ros.params import describe, option
-from chpo_ros.runtime import main_for
+from chpo_ros.nodes.params import describe, option
+from chpo_ros.nodes.runtime import main_for
 from sim_nodes.backends import TaskBackend, parse_kwargs
 from sim_nodes.env_server import EnvServerNode, ServerConfig
 

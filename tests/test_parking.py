@@ -325,7 +325,7 @@ def test_gymnasium_env_checks():
 
 # -- planner ---------------------------------------------------------------------------------
 def test_planner_parks_a_fixed_start(task):
-    from chpo_core.planners.parking import ParkingPlanner
+    from chpo_core.planners.parking_planner import ParkingPlanner
 
     planner = ParkingPlanner(task)
     s = state(-4.0, 0.5, 0.1)
@@ -348,7 +348,7 @@ def test_planner_parks_a_fixed_start(task):
 
 @pytest.mark.slow
 def test_planner_success_rate():
-    from chpo_core.planners.parking import evaluate_planner
+    from chpo_core.planners.parking_planner import evaluate_planner
 
     res = evaluate_planner(num_episodes=50, seed=0)
     assert res["success_rate"] >= 0.7
@@ -401,7 +401,7 @@ def test_matches_reference_random_actions(task):
 
 
 def test_matches_reference_planned_episodes(task):
-    from chpo_core.planners.parking import ParkingPlanner
+    from chpo_core.planners.parking_planner import ParkingPlanner
 
     RefParking = _reference()
     ref = RefParking()

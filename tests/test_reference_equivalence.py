@@ -108,7 +108,7 @@ def test_point_tasks_match_reference_step_for_step(name, kwargs, ref_cls):
 
 def test_reference_comparison_covers_successful_episodes():
     """A scripted controller's successful episodes agree too (random actions rarely succeed)."""
-    from chpo_core.planners.point import scripted_policy
+    from chpo_core.planners.point_controllers import scripted_policy
 
     for name, ref_cls in (("moving", ref.RefMoving), ("sliding", ref.RefSliding),
                           ("hardmove", ref.RefHardMove)):

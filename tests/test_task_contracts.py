@@ -336,7 +336,7 @@ def test_core_does_not_import_rclpy():
         "for name in chpo_core.TASK_NAMES:\n"
         "    env = HybridVectorEnv(make_task(name), 2); env.reset(seed=0)\n"
         "    env.step(np.zeros(2, dtype=int), np.zeros((2, env.spec.num_params)))\n"
-        "import chpo_core.render, chpo_core.rollout, chpo_core.planners.point\n"
+        "import chpo_core.render, chpo_core.rollout, chpo_core.planners.point_controllers\n"
         "loaded = [m for m in sys.modules if sys.modules[m] is not None]\n"
         "assert not any(m == 'rclpy' or m.startswith('rclpy.') for m in loaded)\n"
         "print('ok')\n"

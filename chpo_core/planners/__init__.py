@@ -1,8 +1,10 @@
 """Scripted reference controllers (they give the figures an RL result is compared with).
 
-* :mod:`chpo_core.planners.point`: controllers for Moving, Sliding and HardMove that read
+* :mod:`chpo_core.planners.point_controllers`: controllers for Moving, Sliding and HardMove that
+  read
   only the observation.
-* :mod:`chpo_core.planners.parking`: :class:`ParkingPlanner` (hybrid-A* search over Parking's
+* :mod:`chpo_core.planners.parking_planner`: :class:`ParkingPlanner` (hybrid-A* search over
+  Parking's
   primitives, reading the true state) and :func:`evaluate_planner`.
 
 :func:`controller_policy` gives the right one for any task as a batch policy for
@@ -15,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from chpo_core.planners.parking import ParkingPlanner, evaluate_planner
-from chpo_core.planners.point import scripted_policy
+from chpo_core.planners.parking_planner import ParkingPlanner, evaluate_planner
+from chpo_core.planners.point_controllers import scripted_policy
 from chpo_core.tasks import HybridVectorEnv, Parking
 from chpo_core.tasks.parking import ParkingState
 

@@ -347,7 +347,8 @@ class Parking(HybridTask[ParkingState]):
     * ``positions`` returns the rear-axle centre. Extra info arrays: ``D``, ``H``,
       ``clearance`` (float64) and ``distance`` (the signed distance actually driven).
 
-    Solvability: the scripted search planner :class:`chpo_core.planners.parking.ParkingPlanner`
+    Solvability: the scripted search planner
+    :class:`chpo_core.planners.parking_planner.ParkingPlanner`
     (hybrid A* over these primitives, reading the true state) parks from every one of 200
     random starts (``evaluate_planner(200, seed=0)``) without collision: return 35.1 +- 2.4,
     episodic cost 0.0002, 5.75 steps per episode.

@@ -80,9 +80,9 @@ class NodeGraph:
         import rclpy
         from chpo_msgs.msg import HybridAction, Observation
 
-        from chpo_ros import interfaces as itf
-        from chpo_ros.conversions import parse_action, parse_observation
-        from chpo_ros.runtime import make_executor
+        from chpo_ros.messages import topics as itf
+        from chpo_ros.messages.conversions import parse_action, parse_observation
+        from chpo_ros.nodes.runtime import make_executor
 
         self.context = context
         self.timeout = timeout
@@ -180,7 +180,7 @@ def expected_transitions(responder: Any, task: Any, seed: int, faults: str,
 
 def check_transitions(transitions: list[Any], expected: list[tuple[Any, ...]]) -> None:
     """Recorded transitions (messages) equal :func:`expected_transitions`, bit for bit."""
-    from chpo_ros import conversions as cv
+    from chpo_ros.messages import conversions as cv
 
     assert [t.sequence for t in transitions] == list(range(len(expected)))
     for t, (k, p, fallback, obs, next_obs, reward, term, trunc) in zip(

@@ -25,14 +25,14 @@ if __name__ == "__main__":  # run as a script: import the working tree
 from chpo_msgs.msg import HybridAction, Observation
 from chpo_msgs.msg import TaskSpec as TaskSpecMsg
 
-from chpo_ros import interfaces as itf
-from chpo_ros.conversions import (
+from chpo_ros.messages import topics as itf
+from chpo_ros.messages.conversions import (
     ActionData,
     build_action,
     parse_observation,
     parse_task_spec,
 )
-from chpo_ros.runtime import ChpoNode, main_for
+from chpo_ros.nodes.runtime import ChpoNode, main_for
 
 POLICY_VERSION = 7
 FAULTS = {

@@ -1,4 +1,4 @@
-"""chpo_ros.conversions without a ROS graph: message classes only (plus rclpy's CDR)."""
+"""chpo_ros.messages.conversions without a ROS graph: message classes only (plus rclpy's CDR)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from chpo_msgs.msg import Transition as TransitionMsg
 from rclpy.serialization import deserialize_message, serialize_message
 
 from chpo_core.tasks import TASK_NAMES, make_task
-from chpo_ros import conversions as cv
+from chpo_ros.messages import conversions as cv
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 
@@ -28,7 +28,7 @@ def cdr(msg):
 @pytest.mark.parametrize("name", TASK_NAMES)
 def test_task_spec_round_trip_for_every_task(name: str) -> None:
     core = make_task(name).spec
-    info = cv.SpecInfo.from_core(core, cost_limits=[1.5], max_episode_steps=40)
+    info = cv.TaskSpecData.from_core(core, cost_limits=[1.5], max_episode_steps=40)
     back = cv.parse_task_spec(cdr(cv.build_task_spec(info, stamp_ns=1_500_000_000)))
     assert back.task_name == core.name and back.obs_dim == core.obs_dim
     assert (back.num_discrete, back.num_params) == (core.num_discrete, core.num_params)
@@ -46,7 +46,7 @@ def test_task_spec_round_trip_for_every_task(name: str) -> None:
 
 
 def test_task_spec_bad_inputs_name_the_field() -> None:
-    info = cv.SpecInfo.from_core(make_task("moving").spec)
+    info = cv.TaskSpecData.from_core(make_task("moving").spec)
     msg = cv.build_task_spec(info)
     msg.param_mask = msg.param_mask[:-1]
     with pytest.raises(ValueError, match=r"param_mask must have K\*P = 6 entries, got 5"):
@@ -60,8 +60,8 @@ def test_task_spec_bad_inputs_name_the_field() -> None:
     with pytest.raises(ValueError, match="interface_version"):
         cv.parse_task_spec(msg)
     with pytest.raises(ValueError, match="fallback_discrete must be in"):
-        cv.SpecInfo(**{**info.__dict__, "fallback_discrete": 3})
-    other = cv.SpecInfo.from_core(make_task("moving", num_zones=2).spec)
+        cv.TaskSpecData(**{**info.__dict__, "fallback_discrete": 3})
+    other = cv.TaskSpecData.from_core(make_task("moving", num_zones=2).spec)
     assert other.mismatches(info) == [f"obs_dim: 14 != {info.obs_dim}"]
 
 

@@ -1,4 +1,4 @@
-"""The CPU wake-up latency request (chpo_ros.cpu_latency) and chpo-launch's --cpu-latency-us,
+"""The CPU wake-up latency request (chpo_ros.launch.cpu_latency) and chpo-launch's --cpu-latency-us,
 against a plain file standing in for /dev/cpu_dma_latency."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import struct
 
 import pytest
 
-from chpo_ros import launch
-from chpo_ros.cpu_latency import CpuLatencyRequest
+from chpo_ros.launch import launcher as launch
+from chpo_ros.launch.cpu_latency import CpuLatencyRequest
 
 
 def test_request_writes_an_s32_and_holds_it_until_exit(tmp_path) -> None:

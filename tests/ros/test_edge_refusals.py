@@ -11,9 +11,14 @@ from chpo_core.algos import CHPO
 from chpo_core.checkpoint import save_checkpoint
 from chpo_core.config import TrainConfig
 from chpo_core.tasks import make_task
-from chpo_ros.conversions import SOURCE_FALLBACK, SOURCE_OPERATOR, SOURCE_POLICY, ActionData
+from chpo_ros.messages.conversions import (
+    SOURCE_FALLBACK,
+    SOURCE_OPERATOR,
+    SOURCE_POLICY,
+    ActionData,
+)
 from sim_nodes.backends import TaskBackend
-from sim_nodes.core import LockstepCore, RealtimeCore
+from sim_nodes.loop import LockstepLoop, RealtimeLoop
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 
@@ -25,7 +30,7 @@ def action(core, source: int) -> ActionData:
 
 @pytest.mark.parametrize("source", [3, 7, 255])
 def test_lockstep_rejects_an_unknown_source_with_the_fallback(source) -> None:
-    core = LockstepCore(TaskBackend(make_task("moving")), action_timeout=1.0)
+    core = LockstepLoop(TaskBackend(make_task("moving")), action_timeout=1.0)
     core.reset(0, now=0.0)
     out = core.on_action(action(core, source), 0.0)
     assert len(out) == 1 and out[0].fallback_applied and out[0].action_rejected
@@ -39,7 +44,7 @@ def test_lockstep_rejects_an_unknown_source_with_the_fallback(source) -> None:
 
 
 def test_realtime_drops_the_hold_on_an_unknown_source() -> None:
-    core = RealtimeCore(TaskBackend(make_task("moving")), action_timeout=1.0)
+    core = RealtimeLoop(TaskBackend(make_task("moving")), action_timeout=1.0)
     core.reset(0, now=0.0)
     core.on_action(action(core, SOURCE_OPERATOR), 0.0)
     out = core.on_tick(0.01)
@@ -53,7 +58,7 @@ def test_realtime_drops_the_hold_on_an_unknown_source() -> None:
 def test_a_learner_without_resume_refuses_a_folder_with_a_checkpoint(context, tmp_path) -> None:
     from rclpy.parameter import Parameter
 
-    from chpo_ros.learner_node import LearnerNode
+    from chpo_ros.nodes.learner_node import LearnerNode
 
     def learner(**values):
         values = {"out_dir": str(tmp_path), "tensorboard": False, "stats_period": 0.0,
@@ -77,7 +82,7 @@ def test_a_learner_without_resume_refuses_a_folder_with_a_checkpoint(context, tm
 
 
 def test_a_resume_checkpoint_whose_weights_do_not_fit_names_the_parameter(tmp_path) -> None:
-    from chpo_ros.learner_node import load_resumed
+    from chpo_ros.nodes.learner_node import load_resumed
 
     algo = CHPO(TrainConfig(num_envs=1, rollout_steps=16, minibatch_size=16, torch_threads=1))
     state = algo.state_dict()

@@ -1,6 +1,6 @@
 """Bad inputs at every node's core (no graph): rejected per message, counted per env and
 reason, and never able to poison the policy's ids, the recorder's pairing, the learner's
-batch or its weights (chpo_ros.validation and the cores that use it)."""
+batch or its weights (chpo_ros.logic.validation and the cores that use it)."""
 
 from __future__ import annotations
 
@@ -16,13 +16,10 @@ from chpo_core.algos.chpo import CHPO
 from chpo_core.config import TrainConfig
 from chpo_core.policy import HybridActorCritic
 from chpo_core.tasks import make_task
-from chpo_ros import conversions as cv
-from chpo_ros.conversions import SOURCE_FALLBACK, ActionData, ObservationData, TransitionData
-from chpo_ros.joiner import TransitionJoiner
-from chpo_ros.learner_node import guarded_epoch
-from chpo_ros.policy_core import PolicyCore
-from chpo_ros.rollout_assembly import RolloutAssembler, first_nonfinite, stall_cause
-from chpo_ros.validation import (
+from chpo_ros.logic.pairing import TransitionJoiner
+from chpo_ros.logic.policy import PolicyLogic
+from chpo_ros.logic.rollout_assembly import RolloutAssembler, first_nonfinite, stall_cause
+from chpo_ros.logic.validation import (
     REASONS,
     IdWindow,
     InputSpec,
@@ -33,8 +30,16 @@ from chpo_ros.validation import (
     check_observation,
     check_transition,
 )
+from chpo_ros.messages import conversions as cv
+from chpo_ros.messages.conversions import (
+    SOURCE_FALLBACK,
+    ActionData,
+    ObservationData,
+    TransitionData,
+)
+from chpo_ros.nodes.learner_node import guarded_epoch
 from sim_nodes.backends import TaskBackend
-from sim_nodes.core import LockstepCore
+from sim_nodes.loop import LockstepLoop
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 D, K, P, C = 4, 3, 2, 1
@@ -108,7 +113,7 @@ def test_actions_and_an_inf_in_a_masked_out_parameter_are_rejected() -> None:
 
 
 def test_sim_counts_rejected_actions_per_reason_including_masked_out_inf() -> None:
-    core = LockstepCore(TaskBackend(make_task("moving")), action_timeout=1.0)
+    core = LockstepLoop(TaskBackend(make_task("moving")), action_timeout=1.0)
     core.reset(3, now=0.0)
     mask = core.spec.param_mask
     k = int(np.flatnonzero(~mask.all(axis=1))[0])  # an action that ignores a parameter
@@ -178,7 +183,7 @@ def model() -> HybridActorCritic:
 
 def test_policy_rejects_bad_observations_answers_nothing_and_counts_them() -> None:
     lines: list = []
-    core = PolicyCore(model(), 1, env_names=["env_0"], on_reject=lambda i, line: lines.append(
+    core = PolicyLogic(model(), 1, env_names=["env_0"], on_reject=lambda i, line: lines.append(
         line))
     core.set_spec(0, SPEC)
     assert len(core.observe(0, ob(0, 0))) == 1
@@ -197,21 +202,21 @@ def test_policy_rejects_bad_observations_answers_nothing_and_counts_them() -> No
 
 
 def test_policy_clip_policy_answers_the_clipped_observation() -> None:
-    clip = PolicyCore(model(), 1, seed=4, nonfinite_obs="clip")
+    clip = PolicyLogic(model(), 1, seed=4, nonfinite_obs="clip")
     clip.set_spec(0, SPEC)
-    clean = PolicyCore(model(), 1, seed=4)
+    clean = PolicyLogic(model(), 1, seed=4)
     (_, a), = clip.observe(0, ob(0, 0, x=[INF, -INF, 0.3, 0.0]))
     (_, b), = clean.observe(0, ob(0, 0, x=[2.0, -2.0, 0.3, 0.0]))
     assert a.discrete == b.discrete and np.array_equal(a.params, b.params)
     assert clip.observe(0, ob(0, 1, x=[NAN, 0, 0, 0])) == [] and clip.stats.rejected == 1
     with pytest.raises(ValueError, match="nonfinite_obs must be one of"):
-        PolicyCore(model(), 1, nonfinite_obs="zero")
+        PolicyLogic(model(), 1, nonfinite_obs="zero")
 
 
 def test_a_stray_observation_does_not_silence_the_env() -> None:
     """(e, 25) after a reset and (2**62, 0) (issue: 24 fallback steps, or silenced for
     good): the real stream is answered at every step."""
-    core = PolicyCore(model(), 1)
+    core = PolicyLogic(model(), 1)
     answered = []
     for k in range(6):
         if k == 1:
@@ -226,7 +231,7 @@ def test_a_stray_observation_does_not_silence_the_env() -> None:
 def test_a_rejected_step_does_not_count_as_used_for_the_on_policy_pause() -> None:
     """The recorder records no transition around a rejected observation, so the answer
     before it is not used: the env may answer one more step of the epoch (no deadlock)."""
-    core = PolicyCore(model(), 1, rollout_steps=2)
+    core = PolicyLogic(model(), 1, rollout_steps=2)
     assert len(core.observe(0, ob(0, 0))) == 1 and core.used == [1]
     assert core.observe(0, ob(0, 1, costs=[-3.0])) == [] and core.used == [0]
     assert len(core.observe(0, ob(0, 2, fallback=True))) == 1 and core.used == [1]
@@ -377,7 +382,7 @@ def test_the_learner_never_keeps_weights_that_are_not_finite(monkeypatch) -> Non
         return out
 
     monkeypatch.setattr(algo, "update", poisoned)
-    monkeypatch.setattr("chpo_ros.learner_node.run_epoch",
+    monkeypatch.setattr("chpo_ros.nodes.learner_node.run_epoch",
                         lambda a, r, s: (a.learn(batch, stats, s), stats))
     row, _, bad = guarded_epoch(algo, rollout=None, rollout_seconds=0.0)  # type: ignore[arg-type]
     assert bad == "log_std" and algo.epoch == 1 and row["epoch"] == 1

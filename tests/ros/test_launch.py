@@ -24,8 +24,8 @@ from conftest import (
 )
 
 from chpo_core.tasks import make_task
-from chpo_ros import bag as bagmod
-from chpo_ros.graph import load_graph
+from chpo_ros.launch.graph import load_graph
+from chpo_ros.tools import bag as bagmod
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]
 FAULTS = "0/4:nan,0/7:dup"  # no timeouts: a loaded machine must not change the result
@@ -51,8 +51,8 @@ def episode_graph(tmp_path, **extra) -> dict:
 
 def run_launch(args: list[str], env: dict[str, str], timeout: float = 60.0
                ) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "chpo_ros.launch", *args], cwd=REPO, env=env,
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([sys.executable, "-m", "chpo_ros.launch.launcher", *args], cwd=REPO,
+                          env=env, capture_output=True, text=True, timeout=timeout)
 
 
 def test_graph_expansion_is_data_driven() -> None:
@@ -86,7 +86,7 @@ def test_graph_expansion_is_data_driven() -> None:
 
 def test_shipped_training_and_evaluation_graphs_load() -> None:
     from chpo_core.config import TrainConfig
-    from chpo_ros.graph import training_graph
+    from chpo_ros.launch.graph import training_graph
 
     graph = load_graph(REPO / "chpo_ros" / "graphs" / "train.yaml")
     insts = {i.fqn: i for i in graph.instances()}
@@ -172,14 +172,14 @@ def test_params_file_ros_args_and_echo(tmp_path, ros_env) -> None:
         cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         echo = subprocess.run(
-            [sys.executable, "-m", "chpo_ros.echo", "/env_0/task_spec", "--count", "1",
+            [sys.executable, "-m", "chpo_ros.tools.echo", "/env_0/task_spec", "--count", "1",
              "--timeout", "30"], cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
         assert echo.returncode == 0, echo.stderr
         lines = echo.stdout.splitlines()
         assert "obs_dim: 14" in lines and "task_name: moving" in lines  # 10 + 2 * 2 zones
         assert "cost_limits: [2.5]" in lines and "cost_names: [zone]" in lines
         typed = subprocess.run(
-            [sys.executable, "-m", "chpo_ros.echo", "/env_0/task_spec", "--type",
+            [sys.executable, "-m", "chpo_ros.tools.echo", "/env_0/task_spec", "--type",
              "chpo_msgs/msg/TaskSpec", "--count", "1", "--no-arrays"],
             cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
         assert typed.returncode == 0 and "param_mask: <6 items>" in typed.stdout
@@ -195,10 +195,10 @@ def test_bad_parameters_and_help_exit_cleanly(ros_env) -> None:
                           text=True, timeout=60)
     assert proc.returncode == 2 and "invalid configuration" in proc.stderr
     assert "task must be one of" in proc.stderr
-    proc = subprocess.run([sys.executable, "-m", "chpo_ros.recorder", "--help"], cwd=REPO,
-                          env=ros_env(), capture_output=True, text=True, timeout=60)
+    proc = subprocess.run([sys.executable, "-m", "chpo_ros.nodes.recorder_node", "--help"],
+                          cwd=REPO, env=ros_env(), capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and "flush_every (int, default 1" in proc.stdout
-    proc = subprocess.run([sys.executable, "-m", "chpo_ros.echo", "/nothing", "--timeout",
+    proc = subprocess.run([sys.executable, "-m", "chpo_ros.tools.echo", "/nothing", "--timeout",
                            "0.5"], cwd=REPO, env=ros_env(), capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 1 and "no publisher of /nothing appeared" in proc.stderr

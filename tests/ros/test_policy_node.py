@@ -21,9 +21,9 @@ from conftest import REPO, NodeGraph, params
 from chpo_core.algos.chpo import CHPO
 from chpo_core.checkpoint import load_policy, save_checkpoint, sha256_of
 from chpo_core.config import TrainConfig
-from chpo_ros import conversions as cv
-from chpo_ros import interfaces as itf
-from chpo_ros.policy_node import PolicyNode
+from chpo_ros.messages import conversions as cv
+from chpo_ros.messages import topics as itf
+from chpo_ros.nodes.policy_node import PolicyNode
 from sim_nodes.sim_node import SimNode
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]
@@ -144,7 +144,7 @@ def test_a_republished_mismatching_task_spec_is_refused_and_the_env_keeps_going(
     assert graph.spin_until(lambda: len(graph.actions) >= 5)
     spec = s.backend.spec
     stray = graph.listener.create_publisher(TaskSpecMsg, itf.TASK_SPEC, itf.LATCHED)
-    stray.publish(cv.build_task_spec(cv.SpecInfo(**{
+    stray.publish(cv.build_task_spec(cv.TaskSpecData(**{
         **spec.__dict__, "obs_dim": spec.obs_dim + 2, "obs_low": np.zeros(0, np.float32),
         "obs_high": np.zeros(0, np.float32)})))
     assert graph.spin_until(lambda: s.finished)
@@ -197,11 +197,11 @@ def test_policy_update_needs_the_right_sha256_and_a_weights_only_file(graph, tmp
 
 
 def test_help_and_bad_parameters(ros_env) -> None:
-    proc = subprocess.run([sys.executable, "-m", "chpo_ros.policy_node", "--help"], cwd=REPO,
+    proc = subprocess.run([sys.executable, "-m", "chpo_ros.nodes.policy_node", "--help"], cwd=REPO,
                           env=ros_env(), capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and "wait_for_action_subscribers (int" in proc.stdout
     assert "rollout_steps (int, default -1, read-only)" in proc.stdout  # None: per task
-    proc = subprocess.run([sys.executable, "-m", "chpo_ros.policy_node", "--ros-args", "-p",
+    proc = subprocess.run([sys.executable, "-m", "chpo_ros.nodes.policy_node", "--ros-args", "-p",
                            "checkpoint:=/nonexistent.pt"], cwd=REPO, env=ros_env(),
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "parameter checkpoint: cannot load" in proc.stderr

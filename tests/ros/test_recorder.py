@@ -20,10 +20,10 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 from chpo_core.tasks import make_task
-from chpo_ros import bag as bagmod
-from chpo_ros import conversions as cv
-from chpo_ros import interfaces as itf
-from chpo_ros.recorder import RecorderNode
+from chpo_ros.messages import conversions as cv
+from chpo_ros.messages import topics as itf
+from chpo_ros.nodes.recorder_node import RecorderNode
+from chpo_ros.tools import bag as bagmod
 from sim_nodes.sim_node import SimNode
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]
@@ -79,7 +79,7 @@ def test_sigkill_mid_run_keeps_every_completed_transition(context, ros_env, tmp_
     node = rclpy.create_node("test_fake_sim", namespace="/env_0", context=context)
     ex = SingleThreadedExecutor(context=context)
     ex.add_node(node)
-    spec = cv.SpecInfo.from_core(make_task("moving").spec)
+    spec = cv.TaskSpecData.from_core(make_task("moving").spec)
     spec_pub = node.create_publisher(TaskSpecMsg, itf.TASK_SPEC, itf.LATCHED)
     spec_pub.publish(cv.build_task_spec(spec))
     obs_pub = node.create_publisher(Observation, itf.OBSERVATION, itf.TRANSITIONS)
@@ -87,7 +87,7 @@ def test_sigkill_mid_run_keeps_every_completed_transition(context, ros_env, tmp_
     received: list = []
     node.create_subscription(Transition, "/transition", received.append, itf.TRANSITIONS)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "chpo_ros.recorder", "--ros-args", "-p",
+        [sys.executable, "-m", "chpo_ros.nodes.recorder_node", "--ros-args", "-p",
          "env_namespaces:=['/env_0']", "-p", f"bag_path:={bag_path}", "-p", "stats_period:=0.0"],
         cwd=REPO, env=ros_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     killed = False
@@ -150,7 +150,7 @@ def test_sigkill_mid_run_keeps_every_completed_transition(context, ros_env, tmp_
 
 
 def _spec(obs_dim: int) -> TaskSpecMsg:
-    return cv.build_task_spec(cv.SpecInfo(
+    return cv.build_task_spec(cv.TaskSpecData(
         task_name="robot", obs_dim=obs_dim, num_discrete=2, num_params=1,
         param_mask=np.ones((2, 1), bool), param_low=-np.ones(1, np.float32),
         param_high=np.ones(1, np.float32), cost_names=("c",), cost_limits=np.ones(1),

@@ -1,4 +1,4 @@
-"""The learner's transitions -> rollout assembly (chpo_ros.rollout_assembly), without ROS;
+"""The learner's transitions -> rollout assembly (chpo_ros.logic.rollout_assembly), without ROS;
 and the headless code path fed from recorded transitions gives headless training's weights."""
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ pytest.importorskip("chpo_msgs.msg")
 
 from chpo_core.algos.chpo import CHPO
 from chpo_core.config import TrainConfig
-from chpo_ros.conversions import SOURCE_FALLBACK, SOURCE_POLICY, TransitionData
-from chpo_ros.learner_node import run_epoch
-from chpo_ros.rollout_assembly import RolloutAssembler, StallWatch
+from chpo_ros.logic.rollout_assembly import RolloutAssembler, StallWatch
+from chpo_ros.messages.conversions import SOURCE_FALLBACK, SOURCE_POLICY, TransitionData
+from chpo_ros.nodes.learner_node import run_epoch
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 
@@ -154,7 +154,7 @@ def test_train_params_mirror_train_config(tmp_path) -> None:
 
     from rclpy.parameter import Parameter
 
-    from chpo_ros.train_params import (
+    from chpo_ros.nodes.train_params import (
         FixedTrainParams,
         TrainParams,
         train_config,

@@ -1,4 +1,5 @@
-"""``make demo``'s ROS part (chpo_ros.demo), short: a tiny headless run continued through the
+"""``make demo``'s ROS part (chpo_ros.tools.ros_demo), short: a tiny headless run continued through
+the
 nodes (learner resume), then evaluated through the nodes next to headless evaluation."""
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ def test_demo_continues_a_headless_run_through_the_nodes_and_evaluates_it(tmp_pa
           run, progress=False, evaluate_at_end=False, tensorboard=False)
     before = load_checkpoint(run / "checkpoint.pt")["counters"]
     proc = subprocess.run(
-        [sys.executable, "-m", "chpo_ros.demo", "--run", str(run), "--out", str(out),
+        [sys.executable, "-m", "chpo_ros.tools.ros_demo", "--run", str(run), "--out", str(out),
          "--epochs", "2", "--num-envs", "2", "--episodes", "4", "--rollout-steps", "40"],
         cwd=REPO, env=ros_env(), capture_output=True, text=True, timeout=280)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

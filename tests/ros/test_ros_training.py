@@ -2,7 +2,7 @@
 exactly (bit for bit) the weights and progress rows of headless ``CHPO`` with the same seeds.
 
 In process (one private context, the node classes themselves) for 1 and 2 envs, and as
-processes / composed through ``chpo-launch`` with :func:`chpo_ros.graph.training_graph`;
+processes / composed through ``chpo-launch`` with :func:`chpo_ros.launch.graph.training_graph`;
 plus an evaluation graph from a checkpoint.
 """
 
@@ -30,13 +30,13 @@ from chpo_core.algos.chpo import CHPO, TRAIN_SEED_STRIDE
 from chpo_core.checkpoint import load_checkpoint, save_checkpoint, sha256_of
 from chpo_core.config import TrainConfig
 from chpo_core.numpy_actor import NumpyActor
-from chpo_ros import conversions as cv
-from chpo_ros import interfaces as itf
-from chpo_ros.graph import evaluation_graph, training_graph
-from chpo_ros.learner_node import LearnerNode
-from chpo_ros.policy_node import PolicyNode
-from chpo_ros.recorder import RecorderNode
-from chpo_ros.runtime import make_executor
+from chpo_ros.launch.graph import evaluation_graph, training_graph
+from chpo_ros.messages import conversions as cv
+from chpo_ros.messages import topics as itf
+from chpo_ros.nodes.learner_node import LearnerNode
+from chpo_ros.nodes.policy_node import PolicyNode
+from chpo_ros.nodes.recorder_node import RecorderNode
+from chpo_ros.nodes.runtime import make_executor
 from sim_nodes.sim_node import SimNode
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
@@ -152,7 +152,7 @@ def test_lockstep_training_through_the_nodes_equals_headless(context, tmp_path, 
 def run_launch(graph: dict, tmp_path, env, *extra: str) -> subprocess.CompletedProcess[str]:
     path = tmp_path / "graph.yaml"
     path.write_text(yaml.safe_dump(graph))
-    return subprocess.run([sys.executable, "-m", "chpo_ros.launch", str(path), *extra],
+    return subprocess.run([sys.executable, "-m", "chpo_ros.launch.launcher", str(path), *extra],
                           cwd=REPO, env=env, capture_output=True, text=True, timeout=100)
 
 

@@ -16,7 +16,7 @@ from conftest import NodeGraph, headless_episodes, params
 from rclpy.parameter import Parameter
 
 from chpo_core.tasks import make_task
-from chpo_ros import interfaces as itf
+from chpo_ros.messages import topics as itf
 from sim_nodes.gym_bridge import GymBridgeNode
 from sim_nodes.sim_node import SimNode
 

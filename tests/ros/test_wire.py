@@ -1,4 +1,5 @@
-"""chpo_ros.wire: the hand-written CDR of Observation and HybridAction against rmw's own."""
+"""chpo_ros.messages.wire: the hand-written CDR of Observation and HybridAction against rmw's
+own."""
 
 from __future__ import annotations
 
@@ -14,8 +15,8 @@ from chpo_msgs.msg import HybridAction, Observation
 from chpo_msgs.msg import Transition as TransitionMsg
 from rclpy.serialization import deserialize_message, serialize_message
 
-from chpo_ros import conversions as cv
-from chpo_ros import wire
+from chpo_ros.messages import conversions as cv
+from chpo_ros.messages import wire
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 

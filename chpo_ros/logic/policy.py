@@ -1,6 +1,6 @@
 """The policy node's decisions as a pure class (no rclpy): what to answer, when, with what.
 
-:class:`PolicyCore` owns the network, the sampling generator and the policy version. The
+:class:`PolicyLogic` owns the network, the sampling generator and the policy version. The
 node hands it every observation of env ``i`` (already checked against the TaskSpec) and
 every verified weight update; it returns the ``(env index, ActionData)`` pairs to publish.
 
@@ -42,10 +42,10 @@ next update waits for the stalled env (or its restart; the learner names it afte
 start of a graph may take long on a loaded machine; a partial batch there would make the
 whole run differ from headless). ``stall_timeout = 0`` waits forever.
 
-**Input checks** (:mod:`chpo_ros.validation`): :meth:`PolicyCore.admit` checks every
-observation against its env's :class:`~chpo_ros.validation.InputSpec` (``obs_dim``, the
+**Input checks** (:mod:`chpo_ros.logic.validation`): :meth:`PolicyLogic.admit` checks every
+observation against its env's :class:`~chpo_ros.logic.validation.InputSpec` (``obs_dim``, the
 number of costs, finite reward and costs >= 0, finite ``obs`` or the ``nonfinite_obs``
-policy's clip) and its ids against the env's :class:`~chpo_ros.validation.IdWindow`. A
+policy's clip) and its ids against the env's :class:`~chpo_ros.logic.validation.IdWindow`. A
 rejected observation is not answered (the sim applies its fallback; the recorder, which
 applies the same checks, records no transition of that step), changes no state, and is
 counted in ``rejections[env]``; if it was the step after an answer, that answer makes no
@@ -74,8 +74,7 @@ from chpo_core.distributions import LOG_SQRT_2PI
 from chpo_core.networks import CONTINUOUS_ACTOR, DISCRETE_ACTOR
 from chpo_core.numpy_actor import ActorSample, NumpyActor, sample_rng
 from chpo_core.policy import HybridActorCritic
-from chpo_ros.conversions import SOURCE_POLICY, ActionData, ObservationData
-from chpo_ros.validation import (
+from chpo_ros.logic.validation import (
     IdWindow,
     InputSpec,
     Problem,
@@ -83,6 +82,7 @@ from chpo_ros.validation import (
     check_nonfinite_policy,
     check_observation,
 )
+from chpo_ros.messages.conversions import SOURCE_POLICY, ActionData, ObservationData
 
 
 class ActBatch(NamedTuple):
@@ -163,7 +163,7 @@ class LeanActor:
 
 
 class NetworkShape(NamedTuple):
-    """What a TaskSpec must match (``SpecInfo.mismatches`` reads these attributes)."""
+    """What a TaskSpec must match (``TaskSpecData.mismatches`` reads these attributes)."""
 
     obs_dim: int
     num_discrete: int
@@ -279,7 +279,7 @@ class EpisodeLog:
         return sorted(self.records, key=lambda r: order.get(r["env"], len(order)))
 
 
-class PolicyCore:
+class PolicyLogic:
     """Answers observations of ``num_envs`` envs (see the module docstring)."""
 
     def __init__(self, model: HybridActorCritic, num_envs: int, *, version: int = 0,

@@ -2,7 +2,7 @@
 
 Each message has a plain ``NamedTuple`` twin (``ObservationData``, ``ActionData``,
 ``TransitionData``, ``PolicyUpdateData``) or, for ``TaskSpec``, the frozen dataclass
-:class:`SpecInfo`; ``build_*`` turns the twin into a message and ``parse_*`` back.
+:class:`TaskSpecData`; ``build_*`` turns the twin into a message and ``parse_*`` back.
 
 Fast paths: ``float32[]`` / ``float64[]`` fields are written as ``array.array`` built
 from the array's bytes (assigning a numpy array makes rosidl iterate it element by element)
@@ -98,7 +98,7 @@ def _set_header(msg: Any, stamp_ns: int, frame_id: str) -> None:
 
 # ------------------------------------------------------------------------------- TaskSpec
 class NetworkShapeLike(Protocol):
-    """The shapes a network depends on: a :class:`SpecInfo`, a task's ``TaskSpec``, or the
+    """The shapes a network depends on: a :class:`TaskSpecData`, a task's ``TaskSpec``, or the
     policy's ``NetworkShape``."""
 
     @property
@@ -114,7 +114,7 @@ class NetworkShapeLike(Protocol):
 
 
 @dataclass(frozen=True)
-class SpecInfo:
+class TaskSpecData:
     """Everything a ``chpo_msgs/TaskSpec`` says, as numpy (K, P, C as in the .msg file)."""
 
     task_name: str
@@ -168,7 +168,7 @@ class SpecInfo:
 
     @classmethod
     def from_core(cls, spec: CoreTaskSpec, *, cost_limits: Sequence[float] | None = None,
-                  max_episode_steps: int = 0, step_period: float | None = None) -> SpecInfo:
+                  max_episode_steps: int = 0, step_period: float | None = None) -> TaskSpecData:
         """The message view of a ``chpo_core`` task (parameters normalised to ``[-1, 1]``).
 
         ``cost_limits`` defaults to 1.0 per cost (the paper's tightest limit); a single value
@@ -227,8 +227,8 @@ class SpecInfo:
         return out
 
 
-def build_task_spec(info: SpecInfo, stamp_ns: int = 0) -> TaskSpecMsg:
-    """:class:`SpecInfo` -> ``chpo_msgs/TaskSpec``."""
+def build_task_spec(info: TaskSpecData, stamp_ns: int = 0) -> TaskSpecMsg:
+    """:class:`TaskSpecData` -> ``chpo_msgs/TaskSpec``."""
     msg = TaskSpecMsg()
     _set_header(msg, stamp_ns, "")
     msg.interface_version = int(info.interface_version)
@@ -250,8 +250,8 @@ def build_task_spec(info: SpecInfo, stamp_ns: int = 0) -> TaskSpecMsg:
     return msg
 
 
-def parse_task_spec(msg: TaskSpecMsg) -> SpecInfo:
-    """``chpo_msgs/TaskSpec`` -> :class:`SpecInfo`; ``ValueError`` names a bad field."""
+def parse_task_spec(msg: TaskSpecMsg) -> TaskSpecData:
+    """``chpo_msgs/TaskSpec`` -> :class:`TaskSpecData`; ``ValueError`` names a bad field."""
     if msg.interface_version != INTERFACE_VERSION:
         raise ValueError(f"TaskSpec.interface_version {msg.interface_version} is not the "
                          f"{INTERFACE_VERSION} this code was built for")
@@ -259,7 +259,7 @@ def parse_task_spec(msg: TaskSpecMsg) -> SpecInfo:
     if len(msg.param_mask) != k * p:
         raise ValueError(f"TaskSpec.param_mask must have K*P = {k * p} entries, "
                          f"got {len(msg.param_mask)}")
-    return SpecInfo(
+    return TaskSpecData(
         task_name=msg.task_name, obs_dim=int(msg.obs_dim), num_discrete=k, num_params=p,
         param_mask=np.asarray(list(msg.param_mask), dtype=bool).reshape(k, p),
         param_low=read_f32(msg.param_low, "TaskSpec.param_low", p, copy=True),
@@ -521,7 +521,8 @@ def join_transition_data(obs: ObservationData, action: ActionData | None,
                          fallback: tuple[int, Any] | None = None, stamp_ns: int = 0
                          ) -> TransitionData:
     """:func:`join_transition` on the parsed twins (what the recorder does per step, with
-    ``chpo_ros.wire`` decoding and encoding the samples): the same checks, the same fields."""
+    ``chpo_ros.messages.wire`` decoding and encoding the samples): the same checks, the same
+    fields."""
     key = _check_pairing(obs, action, next_obs)
     if action is not None:
         k, p = action.discrete, action.params

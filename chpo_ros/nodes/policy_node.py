@@ -12,7 +12,7 @@ Two modes (``mode``, default ``auto``: ``eval`` with a ``checkpoint``, else ``tr
   ``checkpoint``'s. It waits for the learner's first ``PolicyUpdate`` before answering,
   answers the envs of one rollout step in one batch, and pauses an env after
   ``rollout_steps`` used answers until the next version is in (the on-policy pause, see
-  :mod:`chpo_ros.policy_core`); ``deterministic`` defaults to false.
+  :mod:`chpo_ros.logic.policy`); ``deterministic`` defaults to false.
 
 Per env namespace it subscribes ``task_spec`` (latched) and ``observation`` and publishes
 ``action``; an env whose TaskSpec does not match the network (obs_dim, K, P, param_mask,
@@ -51,18 +51,18 @@ from chpo_core.checkpoint import load_checkpoint, load_policy, policy_of
 from chpo_core.config import TrainConfig
 from chpo_core.policy import HybridActorCritic
 from chpo_core.tasks import make_task
-from chpo_ros import interfaces as itf
-from chpo_ros.conversions import (
+from chpo_ros.logic.policy import EPISODES_KEPT, EpisodeLog, EpisodeMeter, NetworkShape, PolicyLogic
+from chpo_ros.logic.validation import NONFINITE_OBS, InputSpec, Problem
+from chpo_ros.messages import topics as itf
+from chpo_ros.messages.conversions import (
     ActionData,
     parse_policy_update,
     parse_task_spec,
 )
-from chpo_ros.params import declare_config, describe, option
-from chpo_ros.policy_core import EPISODES_KEPT, EpisodeLog, EpisodeMeter, NetworkShape, PolicyCore
-from chpo_ros.runtime import ChpoNode, main_for
-from chpo_ros.train_params import FixedTrainParams, train_config
-from chpo_ros.validation import NONFINITE_OBS, InputSpec, Problem
-from chpo_ros.wire import decode_observation, encode_action
+from chpo_ros.messages.wire import decode_observation, encode_action
+from chpo_ros.nodes.params import declare_config, describe, option
+from chpo_ros.nodes.runtime import ChpoNode, main_for
+from chpo_ros.nodes.train_params import FixedTrainParams, train_config
 
 GATE_PERIOD_S = 0.01
 MAX_CHECKPOINT_BYTES = 1 << 30
@@ -208,7 +208,7 @@ class PolicyNode(ChpoNode):
             version = cfg.initial_version
         self.shape = NetworkShape.of(model)
         self.architecture = model.architecture()
-        self.core = PolicyCore(
+        self.core = PolicyLogic(
             model, len(namespaces), version=version, seed=seed, deterministic=deterministic,
             rollout_steps=(self.train_cfg.rollout_steps or 0) if train and self.train_cfg else 0,
             batch_envs=train and cfg.batch_envs, wait_for_update=train and cfg.wait_for_learner,
@@ -229,7 +229,8 @@ class PolicyNode(ChpoNode):
                                             qos_overriding_options=itf.QOS_OVERRIDES)
             self.create_subscription(TaskSpecMsg, prefix + itf.TASK_SPEC,
                                      functools.partial(self._on_spec, env), itf.LATCHED)
-            # raw: serialised samples, decoded by chpo_ros.wire (docs/ros.md, "Lockstep speed");
+            # raw: serialised samples, decoded by chpo_ros.messages.wire (docs/ros.md, "Lockstep
+            # speed");
             # the per-step path keeps the plain closure it was benchmarked with
             def on_obs(msg: bytes, env: _Env = env) -> None:
                 self._on_obs(env, msg)

@@ -12,9 +12,9 @@ pytest.importorskip("chpo_msgs.msg")
 
 from chpo_msgs.msg import TaskSpec, Transition
 
-from chpo_ros import bag as bagmod
-from chpo_ros import conversions as cv
-from chpo_ros.joiner import TransitionJoiner
+from chpo_ros.logic.pairing import TransitionJoiner
+from chpo_ros.messages import conversions as cv
+from chpo_ros.tools import bag as bagmod
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 
@@ -117,7 +117,7 @@ def test_bag_is_rosbag2_and_readable_by_mcap_and_rosbags(tmp_path) -> None:
 
     path = tmp_path / "bag"
     writer = bagmod.BagWriter(path)
-    spec = cv.build_task_spec(cv.SpecInfo(
+    spec = cv.build_task_spec(cv.TaskSpecData(
         task_name="t", obs_dim=2, num_discrete=2, num_params=1,
         param_mask=np.ones((2, 1), bool), param_low=-np.ones(1, np.float32),
         param_high=np.ones(1, np.float32), cost_names=("c",), cost_limits=np.ones(1),

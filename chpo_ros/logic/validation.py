@@ -51,7 +51,7 @@ from typing import Any, Generic, NamedTuple, TypeVar
 
 import numpy as np
 
-from chpo_ros.conversions import ActionData, ObservationData, TransitionData
+from chpo_ros.messages.conversions import ActionData, ObservationData, TransitionData
 
 Key = tuple[int, int]
 T = TypeVar("T")
@@ -115,7 +115,7 @@ class InputSpec(NamedTuple):
 
     @classmethod
     def of(cls, spec: Any) -> InputSpec:
-        """From a :class:`~chpo_ros.conversions.SpecInfo` (empty bounds: unknown)."""
+        """From a :class:`~chpo_ros.messages.conversions.TaskSpecData` (empty bounds: unknown)."""
         low, high = np.asarray(spec.obs_low), np.asarray(spec.obs_high)
         return cls(int(spec.obs_dim), int(spec.num_costs), int(spec.num_discrete),
                    int(spec.num_params), low if low.size else None, high if high.size else None)

@@ -2,10 +2,10 @@
 
 Both cores own an :class:`~sim_nodes.backends.EnvBackend`, the ids of the current episode
 and step, and :class:`SimStats`. They take the time ``now`` (seconds, any monotonic clock)
-as an argument and return the :class:`~chpo_ros.conversions.ObservationData` to publish, so
+as an argument and return the :class:`~chpo_ros.messages.conversions.ObservationData` to publish, so
 they are tested without ROS and without sleeping; the node only converts and delegates.
 
-**Lockstep** (:class:`LockstepCore`): after publishing ``Observation(e, k)`` the core waits
+**Lockstep** (:class:`LockstepLoop`): after publishing ``Observation(e, k)`` the core waits
 for the ``HybridAction`` with exactly ``(e, k)``.
 
 * Valid action -> one step, publish ``(e, k + 1)`` with that step's reward, costs and flags.
@@ -21,7 +21,7 @@ for the ``HybridAction`` with exactly ``(e, k)``.
   fallback is applied, ``fallback_applied``, ``stats.timeouts``. ``action_timeout = 0``
   waits forever.
 
-**Real time** (:class:`RealtimeCore`): ``on_tick`` steps at the node's rate with the latest
+**Real time** (:class:`RealtimeLoop`): ``on_tick`` steps at the node's rate with the latest
 valid action of the current episode (zero-order hold); an action received more than
 ``action_timeout`` ago, or none, gives the fallback (``fallback_applied``); a rejected action
 drops the hold (fallback at the next tick, ``action_rejected``). A backend with a
@@ -60,8 +60,8 @@ from typing import Any
 
 import numpy as np
 
-from chpo_ros.conversions import SOURCES, ActionData, ObservationData
-from chpo_ros.validation import check_action_values
+from chpo_ros.logic.validation import check_action_values
+from chpo_ros.messages.conversions import SOURCES, ActionData, ObservationData
 from sim_nodes.backends import EnvBackend
 
 _PUBLISH_TIMES_KEPT = 64
@@ -96,7 +96,7 @@ class SimStats:
     """Steps that applied the fallback action (rejections + timeouts)."""
     last_rejection: str = ""
     rejections: dict[str, int] = field(default_factory=dict)
-    """``actions_rejected`` per reason (``chpo_ros.validation.REASONS``; ``backend``: the
+    """``actions_rejected`` per reason (``chpo_ros.logic.validation.REASONS``; ``backend``: the
     backend's own limits)."""
 
     def reject(self, reason: str, message: str) -> None:
@@ -108,7 +108,7 @@ class SimStats:
         return asdict(self)
 
 
-class _CoreBase:
+class _LoopBase:
     def __init__(self, backend: EnvBackend, *, action_timeout: float = 1.0,
                  max_episode_steps: int = 0, max_episodes: int = 0, seed_stride: int = 0,
                  first_episode_id: int = 0):
@@ -243,7 +243,7 @@ class _CoreBase:
         return [data, first]
 
 
-class LockstepCore(_CoreBase):
+class LockstepLoop(_LoopBase):
     """Lockstep pairing by ``(episode_id, step_id)`` (module docstring)."""
 
     def __init__(self, backend: EnvBackend, **kwargs: Any):
@@ -298,7 +298,7 @@ class LockstepCore(_CoreBase):
         return self._step(*self._fallback, now, fallback=True, rejected=self._wrong_ids_seen)
 
 
-class RealtimeCore(_CoreBase):
+class RealtimeLoop(_LoopBase):
     """Timer-driven stepping with zero-order hold of the latest valid action."""
 
     def __init__(self, backend: EnvBackend, **kwargs: Any):

@@ -1,7 +1,7 @@
 """``chpo_core.config.TrainConfig`` as ROS parameters (the policy and learner nodes).
 
 :data:`TrainParams` is a frozen dataclass *generated* from ``TrainConfig``: one
-:func:`chpo_ros.params.option` field per ``TrainConfig`` field, with the field's docstring
+:func:`chpo_ros.nodes.params.option` field per ``TrainConfig`` field, with the field's docstring
 as its description (``chpo train --help`` shows the same text), so the two never drift
 apart. Differences, all forced by ROS parameter types:
 
@@ -29,7 +29,7 @@ from typing import Any
 from chpo_core.config import ALGOS, ROLLOUT_ACTORS, TrainConfig, field_docs
 from chpo_core.tasks import TASK_NAMES
 from chpo_core.tasks.zones import COST_MODES, LAYOUTS
-from chpo_ros.params import option
+from chpo_ros.nodes.params import option
 
 EXCLUDED = ("num_envs", "extra")
 """``TrainConfig`` fields that are not parameters (see the module docstring)."""

@@ -1,4 +1,4 @@
-"""The policy node's answer / hold logic (chpo_ros.policy_core), without ROS."""
+"""The policy node's answer / hold logic (chpo_ros.logic.policy), without ROS."""
 
 from __future__ import annotations
 
@@ -10,14 +10,14 @@ pytest.importorskip("chpo_msgs.msg")
 
 from chpo_core.numpy_actor import NumpyActor, sample_rng
 from chpo_core.policy import HybridActorCritic
-from chpo_ros.conversions import SOURCE_POLICY, ObservationData
-from chpo_ros.policy_core import (
+from chpo_ros.logic.policy import (
     EpisodeLog,
     EpisodeMeter,
     LeanActor,
     NetworkShape,
-    PolicyCore,
+    PolicyLogic,
 )
+from chpo_ros.messages.conversions import SOURCE_POLICY, ObservationData
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 D, K, P = 6, 3, 2
@@ -37,7 +37,7 @@ def obs(e: int, k: int, *, value: float | None = None, done: bool = False,
 
 
 def test_answers_echo_ids_and_match_model_act_with_the_same_generator() -> None:
-    core = PolicyCore(model(), 1, seed=11, version=4)
+    core = PolicyLogic(model(), 1, seed=11, version=4)
     ref_model, gen = model(), torch.Generator().manual_seed(11)
     answers = []
     for k in range(5):
@@ -57,7 +57,7 @@ def test_answers_echo_ids_and_match_model_act_with_the_same_generator() -> None:
 
 
 def test_numpy_rollout_actor_answers_as_the_headless_numpy_actor() -> None:
-    core = PolicyCore(model(), 1, seed=11, rollout_actor="numpy")
+    core = PolicyLogic(model(), 1, seed=11, rollout_actor="numpy")
     ref, rng = NumpyActor(model()), sample_rng(11)
     for k in range(5):
         (_, a), = core.observe(0, obs(2, k))
@@ -66,7 +66,7 @@ def test_numpy_rollout_actor_answers_as_the_headless_numpy_actor() -> None:
         assert a.log_prob_discrete == want.log_prob_discrete[0]
         assert a.log_prob_continuous == want.log_prob_continuous[0]
     with pytest.raises(ValueError, match="rollout_actor must be one of"):
-        PolicyCore(model(), 1, rollout_actor="onnx")
+        PolicyLogic(model(), 1, rollout_actor="onnx")
 
 
 @pytest.mark.parametrize("task", ["moving", "hardmove"])
@@ -109,14 +109,14 @@ def test_lean_actor_is_bit_identical_to_model_act(task: str) -> None:
 
 
 def test_deterministic_answers_are_the_mode() -> None:
-    core = PolicyCore(model(), 1, deterministic=True)
+    core = PolicyLogic(model(), 1, deterministic=True)
     a = core.observe(0, obs(0, 0))[0][1]
     ref = model().act(obs(0, 0).obs[None], deterministic=True)
     assert a.discrete == ref.k[0] and np.array_equal(a.params, ref.p[0])
 
 
 def test_on_policy_pause_holds_after_rollout_steps_until_a_newer_version() -> None:
-    core = PolicyCore(model(), 1, rollout_steps=3)
+    core = PolicyLogic(model(), 1, rollout_steps=3)
     for k in range(3):
         assert len(core.observe(0, obs(0, k))) == 1
     assert core.observe(0, obs(0, 3)) == [] and core.held(0)
@@ -133,7 +133,7 @@ def test_on_policy_pause_holds_after_rollout_steps_until_a_newer_version() -> No
 def test_answers_the_sim_did_not_apply_do_not_count() -> None:
     """A fallback (timeout / rejection) or a cut step makes no on-policy transition, so
     the env may answer one more step in the epoch (the learner needs rollout_steps)."""
-    core = PolicyCore(model(), 1, rollout_steps=2)
+    core = PolicyLogic(model(), 1, rollout_steps=2)
     core.observe(0, obs(0, 0))
     assert len(core.observe(0, obs(0, 1, fallback=True))) == 1  # answer to 0 unused
     assert core.used == [1] and core.stats.unused_answers == 1
@@ -145,7 +145,7 @@ def test_answers_the_sim_did_not_apply_do_not_count() -> None:
 
 
 def test_wait_for_update_answers_nothing_before_the_first_version() -> None:
-    core = PolicyCore(model(), 1, wait_for_update=True, rollout_steps=10)
+    core = PolicyLogic(model(), 1, wait_for_update=True, rollout_steps=10)
     assert core.observe(0, obs(0, 0)) == [] and core.held(0)
     assert core.accepts(0)  # inactive: the learner's version 0 is taken
     out = core.update(0, model().state_dict())
@@ -154,7 +154,7 @@ def test_wait_for_update_answers_nothing_before_the_first_version() -> None:
 
 
 def test_a_newer_observation_supersedes_a_pending_one() -> None:
-    core = PolicyCore(model(), 1, rollout_steps=1)
+    core = PolicyLogic(model(), 1, rollout_steps=1)
     core.observe(0, obs(0, 0))
     assert core.observe(0, obs(0, 1)) == []
     assert core.observe(0, obs(0, 2, fallback=True)) == []  # the sim timed out meanwhile
@@ -164,7 +164,7 @@ def test_a_newer_observation_supersedes_a_pending_one() -> None:
 
 
 def test_batch_mode_acts_on_every_free_env_in_one_call_in_env_order() -> None:
-    core = PolicyCore(model(), 3, seed=2, batch_envs=True, rollout_steps=2)
+    core = PolicyLogic(model(), 3, seed=2, batch_envs=True, rollout_steps=2)
     assert core.observe(1, obs(0, 0, value=1.0)) == []
     assert core.observe(0, obs(0, 0, value=2.0)) == []
     out = core.observe(2, obs(5, 0, value=3.0))
@@ -203,7 +203,7 @@ def test_stall_timeout_answers_the_others_without_a_stalled_env() -> None:
     """Batching: an env with no observation holds the batch for ``stall_timeout`` seconds at
     most; then the waiting envs are answered without it, the next batches do not wait for it
     again, and it rejoins with its next observation."""
-    core = PolicyCore(model(), 3, batch_envs=True, stall_timeout=2.0)
+    core = PolicyLogic(model(), 3, batch_envs=True, stall_timeout=2.0)
     assert core.observe(0, obs(0, 0), now=0.0) == []  # env 1 and 2 have not started yet
     assert core.check_stall(5.0) == ([], [])  # start-up: waited for, however long
     assert [i for i, _ in core.observe(1, obs(0, 0), now=5.0)] == []
@@ -234,14 +234,14 @@ def test_stall_timeout_answers_the_others_without_a_stalled_env() -> None:
 
 
 def test_stall_timeout_zero_waits_forever_and_no_batching_never_stalls() -> None:
-    core = PolicyCore(model(), 2, batch_envs=True)
+    core = PolicyLogic(model(), 2, batch_envs=True)
     assert core.observe(0, obs(0, 0), now=0.0) == []
     assert core.check_stall(1e9) == ([], [])
-    single = PolicyCore(model(), 2, batch_envs=False, stall_timeout=1.0)
+    single = PolicyLogic(model(), 2, batch_envs=False, stall_timeout=1.0)
     assert len(single.observe(0, obs(0, 0), now=0.0)) == 1
     assert single.check_stall(1e9) == ([], [])
     with pytest.raises(ValueError, match="stall_timeout"):
-        PolicyCore(model(), 2, stall_timeout=-1.0)
+        PolicyLogic(model(), 2, stall_timeout=-1.0)
 
 
 def test_episode_log_keeps_exact_means_and_a_bounded_tail() -> None:

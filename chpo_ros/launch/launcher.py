@@ -1,6 +1,6 @@
 """``chpo-launch``: start a graph of nodes, wait until it is wired, forward logs, stop it.
 
-    chpo-launch graph.yaml                                   # see chpo_ros/graph.py
+    chpo-launch graph.yaml                                   # see chpo_ros/launch/graph.py
     chpo-launch --sim moving --num-envs 2 --recorder -p sim.max_episodes=3 --exit-on sim
     chpo-launch graph.yaml --composed                        # all nodes in one process
 
@@ -44,8 +44,8 @@ from collections.abc import Set as AbstractSet
 from pathlib import Path
 from typing import Any
 
-from chpo_ros.cpu_latency import DEVICE, hold_cpu_latency
-from chpo_ros.graph import NODE_KINDS, GraphSpec, Instance, load_graph
+from chpo_ros.launch.cpu_latency import DEVICE, hold_cpu_latency
+from chpo_ros.launch.graph import NODE_KINDS, GraphSpec, Instance, load_graph
 
 PREFIX = "chpo-launch:"
 FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
@@ -109,7 +109,7 @@ class Monitor:
         import rclpy
         from chpo_msgs.msg import TaskSpec
 
-        from chpo_ros.interfaces import LATCHED, TASK_SPEC
+        from chpo_ros.messages.topics import LATCHED, TASK_SPEC
 
         self.graph = graph
         self.instances = instances
@@ -278,7 +278,7 @@ def run_processes(graph: GraphSpec, *, duration: float = 0.0) -> int:
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from chpo_ros.runtime import StopFlag
+    from chpo_ros.nodes.runtime import StopFlag
 
     instances = graph.instances()
     env = prepare_environment(graph)
@@ -362,7 +362,7 @@ def run_composed(graph: GraphSpec, *, executor_kind: str = "events", duration: f
     from rclpy.parameter import Parameter
     from rclpy.signals import SignalHandlerOptions
 
-    from chpo_ros.runtime import StopFlag, make_executor, run_nodes
+    from chpo_ros.nodes.runtime import StopFlag, make_executor, run_nodes
 
     instances = graph.instances()
     missing = [i.label for i in instances if not i.spec.node_class]
@@ -490,7 +490,7 @@ def main(args: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="chpo-launch", description=__doc__.split("\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog=__doc__.split("\n", 1)[1])
-    parser.add_argument("graph", nargs="?", help="graph YAML file (chpo_ros/graph.py)")
+    parser.add_argument("graph", nargs="?", help="graph YAML file (chpo_ros/launch/graph.py)")
     parser.add_argument("--num-envs", type=int, help="number of env namespaces")
     parser.add_argument("--sim", metavar="TASK", help="add chpo-sim serving TASK")
     parser.add_argument("--bridge", metavar="ENTRY", help="add chpo-gym-bridge for ENTRY")
@@ -514,7 +514,7 @@ def main(args: list[str] | None = None) -> int:
     parser.add_argument("--cpu-latency-us", type=int, metavar="US",
                         help="hold a maximum CPU wake-up latency while the graph runs "
                         "(/dev/cpu_dma_latency, Linux PM QoS; 0 keeps idle CPUs polling: "
-                        "faster lockstep, more power; needs root; chpo_ros/cpu_latency.py)")
+                        "faster lockstep, more power; needs root; chpo_ros/launch/cpu_latency.py)")
     parser.add_argument("--print", action="store_true", dest="print_only",
                         help="print the node instances and exit")
     opts = parser.parse_args(args)

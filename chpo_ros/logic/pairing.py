@@ -19,7 +19,7 @@ Nothing is dropped silently; :class:`JoinStats` counts
 * ``jumps``: times the stream's ids jumped far ahead and were taken (a restarted sim).
 
 **Stray ids never stall the pairing.** Only observations move the env's stream forward (its
-*front*, :class:`~chpo_ros.validation.StreamFront`), and only to ids near it: the same
+*front*, :class:`~chpo_ros.logic.validation.StreamFront`), and only to ids near it: the same
 episode at most ``window`` steps on, or the next episode near its start. An observation far
 ahead waits (at most ``max_parked``) until its successor arrives too (two in a row: a
 restarted sim, taken); a lone stray is counted as unpaired when it is pushed out or at
@@ -35,7 +35,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from chpo_ros.validation import ID_WINDOW, MAX_PARKED, StreamFront
+from chpo_ros.logic.validation import ID_WINDOW, MAX_PARKED, StreamFront
 
 Key = tuple[int, int]
 Joined = tuple[Any, Any, Any]

@@ -10,9 +10,9 @@ import pytest
 pytest.importorskip("chpo_msgs.msg")
 
 from chpo_core.tasks import HybridVectorEnv, make_task
-from chpo_ros.conversions import ActionData
+from chpo_ros.messages.conversions import ActionData
 from sim_nodes.backends import TaskBackend
-from sim_nodes.core import LockstepCore, RealtimeCore
+from sim_nodes.loop import LockstepLoop, RealtimeLoop
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 
@@ -22,15 +22,15 @@ def policy(e: int, s: int, k_max: int = 3, p_dim: int = 2) -> tuple[int, np.ndar
     return int(rng.integers(k_max)), rng.uniform(-1, 1, p_dim).astype(np.float32)
 
 
-def answer(core: LockstepCore, now: float = 0.0, **changes) -> list:
+def answer(core: LockstepLoop, now: float = 0.0, **changes) -> list:
     e, s = core.current
     k, p = policy(e, s, core.spec.num_discrete, core.spec.num_params)
     action = ActionData(e, s, k, p)._replace(**changes)
     return core.on_action(action, now)
 
 
-def lockstep(task: str = "moving", seed: int = 3, timeout: float = 1.0, **kwargs) -> LockstepCore:
-    core = LockstepCore(TaskBackend(make_task(task)), action_timeout=timeout, **kwargs)
+def lockstep(task: str = "moving", seed: int = 3, timeout: float = 1.0, **kwargs) -> LockstepLoop:
+    core = LockstepLoop(TaskBackend(make_task(task)), action_timeout=timeout, **kwargs)
     core.reset(seed, now=0.0)
     return core
 
@@ -158,7 +158,7 @@ def test_same_seed_and_actions_give_the_same_observations_as_headless() -> None:
     """Determinism, and bit-identity with HybridVectorEnv(task, 1) across auto-resets."""
     runs = []
     for _ in range(2):
-        core = LockstepCore(TaskBackend(make_task("moving")), action_timeout=1.0)
+        core = LockstepLoop(TaskBackend(make_task("moving")), action_timeout=1.0)
         stream = [core.reset(5)]
         while core.stats.episodes < 3:
             stream += answer(core)
@@ -182,7 +182,7 @@ def test_same_seed_and_actions_give_the_same_observations_as_headless() -> None:
 
 
 def test_realtime_zero_order_hold_stale_fallback_and_latency() -> None:
-    core = RealtimeCore(TaskBackend(make_task("moving")), action_timeout=0.25)
+    core = RealtimeLoop(TaskBackend(make_task("moving")), action_timeout=0.25)
     core.reset(3, now=0.0)
     out = core.on_tick(now=0.1)  # no action yet: fallback
     assert out[0].fallback_applied and core.stats.timeouts == 1
@@ -216,7 +216,7 @@ def test_realtime_backend_command_hook_gets_actions_on_arrival() -> None:
             self.commands.append(k)
 
     backend = Recording(make_task("moving"))
-    core = RealtimeCore(backend, action_timeout=0.1)
+    core = RealtimeLoop(backend, action_timeout=0.1)
     core.reset(0, now=0.0)
     core.on_action(ActionData(0, 0, 1, np.zeros(2, np.float32)), now=0.01)
     assert backend.commands == [1]
@@ -238,7 +238,7 @@ def test_seed_stride_gives_each_episode_a_fresh_seeded_env_like_headless_evaluat
 
     headless = run_episodes(task, act, stride * episodes, seed=seed)
     for i in range(stride):
-        core = LockstepCore(TaskBackend(make_task("moving")), action_timeout=0.0,
+        core = LockstepLoop(TaskBackend(make_task("moving")), action_timeout=0.0,
                             seed_stride=stride)
         first = core.reset(seed + i)
         current, totals, j = first, 0.0, 0
@@ -254,11 +254,11 @@ def test_seed_stride_gives_each_episode_a_fresh_seeded_env_like_headless_evaluat
                     assert out[1].step_id == 0
             current = out[-1]
     with pytest.raises(ValueError, match="seed_stride"):
-        LockstepCore(TaskBackend(make_task("moving")), seed_stride=-1)
+        LockstepLoop(TaskBackend(make_task("moving")), seed_stride=-1)
 
 
 def test_first_episode_id_numbers_the_episodes() -> None:
-    core = LockstepCore(TaskBackend(make_task("moving")), first_episode_id=41)
+    core = LockstepLoop(TaskBackend(make_task("moving")), first_episode_id=41)
     assert core.reset(0).episode_id == 41 and core.reset().episode_id == 42
     with pytest.raises(ValueError, match="first_episode_id"):
-        LockstepCore(TaskBackend(make_task("moving")), first_episode_id=-1)
+        LockstepLoop(TaskBackend(make_task("moving")), first_episode_id=-1)

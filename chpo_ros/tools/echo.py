@@ -25,7 +25,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-from chpo_ros.runtime import StopFlag
+from chpo_ros.nodes.runtime import StopFlag
 
 
 def message_class(type_name: str) -> type:

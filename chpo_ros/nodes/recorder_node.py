@@ -5,13 +5,13 @@ and in a crash-safe rosbag2 MCAP bag.
 
 For each env it waits for the latched ``task_spec`` (the fallback action and the shapes),
 then subscribes to ``observation`` and ``action`` and joins them by ``(episode_id,
-step_id)`` (:mod:`chpo_ros.joiner`). Every completed step is appended to the bag *before*
+step_id)`` (:mod:`chpo_ros.logic.pairing`). Every completed step is appended to the bag *before*
 it is published on ``transition`` (RELIABLE, KEEP_LAST 10000), so whatever a subscriber has
-received is on disk (see :mod:`chpo_ros.bag` for the exact crash guarantee). ``sequence``
+received is on disk (see :mod:`chpo_ros.tools.bag` for the exact crash guarantee). ``sequence``
 counts transitions from 0 across all envs of this recorder; a gap means a loss. The bag also
 holds each env's ``task_spec``. Unpaired messages are counted and logged (``JoinStats``).
 
-Every observation and action is checked first (:mod:`chpo_ros.validation`: lengths, finite
+Every observation and action is checked first (:mod:`chpo_ros.logic.validation`: lengths, finite
 values, costs >= 0 and of the TaskSpec's count, ``discrete`` in range, ids below 2**63); a
 message that fails is not paired, is counted per env and reason and logged rate-limited
 (``nonfinite_obs`` as the policy's: ``clip`` records the clipped observation the policy
@@ -34,13 +34,8 @@ from chpo_msgs.msg import HybridAction, Observation, Transition
 from chpo_msgs.msg import TaskSpec as TaskSpecMsg
 from rclpy.qos import QoSProfile
 
-from chpo_ros import interfaces as itf
-from chpo_ros.bag import BagWriter, type_name
-from chpo_ros.conversions import f32_field, join_transition_data, parse_task_spec
-from chpo_ros.joiner import TransitionJoiner
-from chpo_ros.params import declare_config, describe, option
-from chpo_ros.runtime import ChpoNode, main_for
-from chpo_ros.validation import (
+from chpo_ros.logic.pairing import TransitionJoiner
+from chpo_ros.logic.validation import (
     NONFINITE_OBS,
     InputSpec,
     Problem,
@@ -48,7 +43,12 @@ from chpo_ros.validation import (
     check_action,
     check_observation,
 )
-from chpo_ros.wire import decode_action, decode_observation, encode_transition
+from chpo_ros.messages import topics as itf
+from chpo_ros.messages.conversions import f32_field, join_transition_data, parse_task_spec
+from chpo_ros.messages.wire import decode_action, decode_observation, encode_transition
+from chpo_ros.nodes.params import declare_config, describe, option
+from chpo_ros.nodes.runtime import ChpoNode, main_for
+from chpo_ros.tools.bag import BagWriter, type_name
 
 TRANSITION_TYPE = type_name(Transition)
 DRAIN_QUIET_S = 0.3
@@ -176,7 +176,7 @@ class RecorderNode(ChpoNode):
             return
         nonfinite = self.cfg.nonfinite_obs
 
-        # raw samples, decoded / encoded by chpo_ros.wire (no message objects per step)
+        # raw samples, decoded / encoded by chpo_ros.messages.wire (no message objects per step)
         def on_obs(sample: bytes) -> None:
             self.last_activity = time.monotonic()
             try:

@@ -4,7 +4,7 @@ message objects (docs/ros.md, "Lockstep speed").
 A typed rclpy subscription turns every sample into a Python message object (the generated
 ``__init__`` builds a ``Header`` and a ``Time``, every field goes through a property
 setter), and a typed publish converts that object back field by field before rmw
-serialises it; :mod:`chpo_ros.conversions` then converts between the object and
+serialises it; :mod:`chpo_ros.messages.conversions` then converts between the object and
 ``ObservationData`` / ``ActionData``. On the per-step path (sim <-> policy <-> recorder ->
 learner) the nodes skip all of it: they subscribe with ``raw=True`` (the callback receives the
 serialised sample) and publish ``bytes``, encoded and decoded here with ``struct`` and
@@ -28,7 +28,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from chpo_ros.conversions import SOURCES, ActionData, ObservationData, TransitionData
+from chpo_ros.messages.conversions import SOURCES, ActionData, ObservationData, TransitionData
 
 CDR_LE = b"\x00\x01\x00\x00"
 _ENCAPSULATION = 4
@@ -204,7 +204,7 @@ _TRANSITION = (
 
 
 def encode_transition(data: TransitionData) -> bytes:
-    """:class:`~chpo_ros.conversions.TransitionData` -> the serialised
+    """:class:`~chpo_ros.messages.conversions.TransitionData` -> the serialised
     ``chpo_msgs/Transition`` (the recorder publishes and records these bytes)."""
     parts = [CDR_LE]
     off = 0
@@ -239,7 +239,8 @@ def encode_transition(data: TransitionData) -> bytes:
 
 
 def decode_transition(buf: bytes) -> TransitionData:
-    """A serialised ``chpo_msgs/Transition`` -> :class:`~chpo_ros.conversions.TransitionData`
+    """A serialised ``chpo_msgs/Transition`` ->
+    :class:`~chpo_ros.messages.conversions.TransitionData`
     (arrays are read-only views of ``buf``)."""
     if len(buf) < _ENCAPSULATION or buf[:2] != CDR_LE[:2]:
         raise ValueError("Transition: not a little-endian CDR sample")

@@ -9,7 +9,7 @@ namespaces as its ``env_namespaces`` parameter. What the launcher knows about an
 
 ``chpo-policy`` and ``chpo-learner`` are the CHPO nodes; :func:`training_graph` and
 :func:`evaluation_graph` build the two standard graphs (also shipped as
-``chpo_ros/graphs/train.yaml`` and ``eval.yaml``).
+``chpo_ros/launch/graphs/train.yaml`` and ``eval.yaml``).
 
 YAML example (all keys optional except ``nodes``)::
 
@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from chpo_ros.interfaces import (
+from chpo_ros.messages.topics import (
     ACTION,
     OBSERVATION,
     POLICY_UPDATE,
@@ -79,15 +79,17 @@ NODE_KINDS: dict[str, NodeKind] = {
         is_env=True, publishes=(TASK_SPEC, OBSERVATION), subscribes=(ACTION,),
         offset_params=("seed",)),
     "chpo-recorder": NodeKind(
-        "recorder", "chpo_ros.recorder", "chpo_ros.recorder:RecorderNode", env_aware=True,
+        "recorder", "chpo_ros.nodes.recorder_node", "chpo_ros.nodes.recorder_node:RecorderNode",
+        env_aware=True,
         subscribes=(TASK_SPEC, OBSERVATION, ACTION)),
     "chpo-policy": NodeKind(
-        "policy", "chpo_ros.policy_node", "chpo_ros.policy_node:PolicyNode", env_aware=True,
+        "policy", "chpo_ros.nodes.policy_node", "chpo_ros.nodes.policy_node:PolicyNode",
+        env_aware=True,
         publishes=(ACTION,), subscribes=(TASK_SPEC, OBSERVATION, POLICY_UPDATE)),
     # Env-aware only to get env_namespaces and to be seen subscribed to every task_spec;
     # it listens to the recorder's (global) transition topic, never to the control topics.
     "chpo-learner": NodeKind(
-        "learner", "chpo_ros.learner_node", "chpo_ros.learner_node:LearnerNode",
+        "learner", "chpo_ros.nodes.learner_node", "chpo_ros.nodes.learner_node:LearnerNode",
         env_aware=True, publishes=(POLICY_UPDATE,), subscribes=(TASK_SPEC, TRANSITION),
         stop_last=True),
 }

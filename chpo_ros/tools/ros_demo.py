@@ -1,7 +1,8 @@
 """The ROS part of ``make demo``: continue the headless demo's CHPO run through the nodes,
 then evaluate the result through the nodes, next to headless evaluations.
 
-    python -m chpo_ros.demo --run runs/demo --out runs/demo/ros [--epochs 20] [--num-envs 4]
+    python -m chpo_ros.tools.ros_demo --run runs/demo --out runs/demo/ros [--epochs 20] [--num-envs
+    4]
         [--episodes 40]
 
 1. **Training through the graph** (``chpo-launch``, processes): ``--num-envs`` lockstep
@@ -41,7 +42,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_EPOCHS = 20
 DEFAULT_ENVS = 4
 DEFAULT_ROLLOUT_STEPS = 200
@@ -62,7 +63,7 @@ def launch(graph: dict[str, Any], folder: Path, name: str, timeout: float) -> in
     path = folder / f"{name}.yaml"
     path.write_text(yaml.safe_dump(graph, sort_keys=False))
     log_path = folder / f"{name}.log"
-    cmd = [sys.executable, "-m", "chpo_ros.launch", str(path)]
+    cmd = [sys.executable, "-m", "chpo_ros.launch.launcher", str(path)]
     with open(log_path, "w") as log:
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 text=True, bufsize=1)
@@ -112,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     from chpo_core.config import TrainConfig
     from chpo_core.evaluation import eval_seed, evaluate
     from chpo_core.tasks import make_task
-    from chpo_ros.graph import TASK_FIELDS, evaluation_graph, training_graph
+    from chpo_ros.launch.graph import TASK_FIELDS, evaluation_graph, training_graph
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--run", default="runs/demo", help="headless run folder to continue")
@@ -130,12 +131,12 @@ def main(argv: list[str] | None = None) -> int:
     run, out = Path(args.run), Path(args.out)
     checkpoint = run / "checkpoint.pt"
     if not checkpoint.is_file():
-        print(f"chpo_ros.demo: no {checkpoint}; run `python -m chpo_core.demo --out {run}` "
-              f"first", file=sys.stderr)
+        print(f"chpo_ros.tools.ros_demo: no {checkpoint}; run "
+              f"`python -m chpo_core.demo --out {run}` first", file=sys.stderr)
         return 1
     if args.episodes % args.num_envs:
-        print(f"chpo_ros.demo: --episodes ({args.episodes}) must be a multiple of --num-envs "
-              f"({args.num_envs})", file=sys.stderr)
+        print(f"chpo_ros.tools.ros_demo: --episodes ({args.episodes}) must be a multiple of "
+              f"--num-envs ({args.num_envs})", file=sys.stderr)
         return 2
     out.mkdir(parents=True, exist_ok=True)
     state = load_checkpoint(checkpoint)
@@ -177,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     train_seconds = time.perf_counter() - t0
     trained = train_dir / "checkpoint.pt"
     if code != 0 or not trained.is_file():
-        print(f"chpo_ros.demo: training through the nodes failed (exit {code}); see "
+        print(f"chpo_ros.tools.ros_demo: training through the nodes failed (exit {code}); see "
               f"{out / 'train.log'}", file=sys.stderr)
         return 1
     new_epoch = int(load_checkpoint(trained)["counters"]["epoch"])
@@ -201,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     code = launch(graph, out, "eval", args.timeout)
     eval_seconds = time.perf_counter() - t0
     if code != 0 or not episodes_json.is_file():
-        print(f"chpo_ros.demo: evaluation through the nodes failed (exit {code}); see "
+        print(f"chpo_ros.tools.ros_demo: evaluation through the nodes failed (exit {code}); see "
               f"{out / 'eval.log'}", file=sys.stderr)
         return 1
     records = headless_order(json.loads(episodes_json.read_text())["episodes"], args.num_envs)

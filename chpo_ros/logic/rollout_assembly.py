@@ -29,12 +29,12 @@ headless reports them. An episode seen from the middle (the learner started late
 transition was lost) or cut without an end flag is not reported (counted as ``partial``).
 
 **Input checks.** With ``inputs`` (the TaskSpec's shapes), every transition is checked
-first (:func:`chpo_ros.validation.check_transition`: shapes, every value finite, costs >= 0
+first (:func:`chpo_ros.logic.validation.check_transition`: shapes, every value finite, costs >= 0
 and of the TaskSpec's count, ``discrete`` in range); one that fails is ``rejected``: counted
 per env and reason (``rejections``), never in a rollout, its episode not reported. Ids far
 ahead of an env's stream (more than ``rollout_steps + ID_WINDOW`` steps or episodes past
 the newest) wait until their successor arrives (a restarted sim) and are otherwise dropped
-as ``ids_far`` (:class:`~chpo_ros.validation.StreamFront`): a stray cannot make every later
+as ``ids_far`` (:class:`~chpo_ros.logic.validation.StreamFront`): a stray cannot make every later
 transition look late.
 """
 
@@ -50,8 +50,7 @@ import numpy as np
 import torch
 
 from chpo_core.algos.chpo import EpisodeTally
-from chpo_ros.conversions import SOURCE_POLICY, TransitionData
-from chpo_ros.validation import (
+from chpo_ros.logic.validation import (
     ID_WINDOW,
     MAX_PARKED,
     InputSpec,
@@ -60,6 +59,7 @@ from chpo_ros.validation import (
     StreamFront,
     check_transition,
 )
+from chpo_ros.messages.conversions import SOURCE_POLICY, TransitionData
 
 
 class Rollout(NamedTuple):

@@ -1,5 +1,5 @@
-# Lockstep CHPO training through the nodes (= chpo_ros.graph.training_graph's):
-#   chpo-launch chpo_ros/graphs/train.yaml [--num-envs N] [-p learner.out_dir=runs/x] [--composed]
+# Lockstep CHPO training through the nodes (= chpo_ros.launch.graph.training_graph's):
+#   chpo-launch chpo_ros/launch/graphs/train.yaml [--num-envs N] [-p learner.out_dir=runs/x] [--composed]
 # 4 sims (/env_0 .. /env_3) -> policy -> recorder -> learner; stops when the learner is done
 # (total_steps / (num_envs * rollout_steps) epochs). Seeds as headless `chpo train --seed 0`:
 # sim env i gets seed + i (so 1000 s + i for seed s), the policy and the learner get s. To

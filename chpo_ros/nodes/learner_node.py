@@ -8,7 +8,7 @@ latched ``task_spec`` (refusing an env whose spec does not match the network), a
 on the control path: the sims and the policy do not wait for it except through the
 policy's on-policy pause. Per epoch:
 
-1. :class:`~chpo_ros.rollout_assembly.RolloutAssembler` collects ``rollout_steps``
+1. :class:`~chpo_ros.logic.rollout_assembly.RolloutAssembler` collects ``rollout_steps``
    transitions per env of the *current* policy version (older ones are counted as stale and
    logged, fallback steps are not used) and orders them by ``(episode_id, step_id)``;
 2. exactly headless ``CHPO.train_epoch``'s steps: ``start_rollout()``, then
@@ -54,24 +54,24 @@ from chpo_core.checkpoint import load_checkpoint, save_checkpoint, sha256_of
 from chpo_core.config import TrainConfig
 from chpo_core.policy import PolicyOutput
 from chpo_core.training import ProgressLog
-from chpo_ros import interfaces as itf
-from chpo_ros.conversions import (
-    PolicyUpdateData,
-    build_policy_update,
-    parse_task_spec,
-)
-from chpo_ros.params import declare_config, describe, option
-from chpo_ros.rollout_assembly import (
+from chpo_ros.logic.rollout_assembly import (
     Rollout,
     RolloutAssembler,
     StallWatch,
     first_nonfinite,
     stall_cause,
 )
-from chpo_ros.runtime import ChpoNode, main_for
-from chpo_ros.train_params import TrainParams, train_config, updated_config
-from chpo_ros.validation import InputSpec, Problem
-from chpo_ros.wire import decode_transition
+from chpo_ros.logic.validation import InputSpec, Problem
+from chpo_ros.messages import topics as itf
+from chpo_ros.messages.conversions import (
+    PolicyUpdateData,
+    build_policy_update,
+    parse_task_spec,
+)
+from chpo_ros.messages.wire import decode_transition
+from chpo_ros.nodes.params import declare_config, describe, option
+from chpo_ros.nodes.runtime import ChpoNode, main_for
+from chpo_ros.nodes.train_params import TrainParams, train_config, updated_config
 
 START_PERIOD_S = 0.05
 STALL_CHECK_PERIOD_S = 1.0
@@ -249,7 +249,7 @@ class LearnerNode(ChpoNode):
             self.create_subscription(
                 TaskSpecMsg, f"{ns.rstrip('/')}/{itf.TASK_SPEC}",
                 functools.partial(self._on_spec, name), itf.LATCHED)
-        # raw samples decoded by chpo_ros.wire (docs/ros.md, "Lockstep speed")
+        # raw samples decoded by chpo_ros.messages.wire (docs/ros.md, "Lockstep speed")
         self.transition_sub = self.create_subscription(
             Transition, cfg.transition_topic, self._on_transition, itf.TRANSITIONS,
             qos_overriding_options=itf.QOS_OVERRIDES, raw=True)

@@ -1,6 +1,6 @@
-# Evaluation through the nodes (see chpo_ros.graph.evaluation_graph, which also takes the
+# Evaluation through the nodes (see chpo_ros.launch.graph.evaluation_graph, which also takes the
 # task and its arguments from the checkpoint's config):
-#   chpo-launch chpo_ros/graphs/eval.yaml -p policy.checkpoint=runs/ros_train/checkpoint.pt
+#   chpo-launch chpo_ros/launch/graphs/eval.yaml -p policy.checkpoint=runs/ros_train/checkpoint.pt
 # One sim runs max_episodes episodes (seed 1) answered deterministically by the checkpoint's
 # policy, which logs every episode and, at the end, the mean return / cost / success rate.
 # The sim's task parameters must match the checkpoint's network (the policy refuses otherwise).
