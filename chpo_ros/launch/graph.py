@@ -1,5 +1,8 @@
 """The launcher's data: which nodes exist, how to start them, what "ready" means (no rclpy).
 
+Why it exists: no ROS 2 ``launch`` package installs from PyPI (see
+:mod:`chpo_ros.launch.launcher`), so a graph is described in the project's own YAML format.
+
 A graph is a list of :class:`NodeSpec` (from a YAML file or the CLI) over ``num_envs`` env
 namespaces ``/env_0 .. /env_{N-1}``. A *per-env* node gets one instance per namespace; a
 global *env-aware* node (the recorder, the policy) gets one instance and the list of

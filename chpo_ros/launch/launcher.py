@@ -4,6 +4,10 @@
     chpo-launch --sim moving --num-envs 2 --recorder -p sim.max_episodes=3 --exit-on sim
     chpo-launch graph.yaml --composed                        # all nodes in one process
 
+Why hand-written: the project's ROS 2 stack installs from PyPI wheels, and no ROS 2
+``launch`` package (nor the ``ros2`` CLI) is among them, so the launcher, its graph file
+format (:mod:`chpo_ros.launch.graph`) and its readiness checks are the project's own.
+
 Each node instance runs as its own process (``python -m module`` for known nodes, or the
 executable / ``cmd``), with ``--ros-args -r __node:=NAME -r __ns:=NS --params-file FILE``.
 Children inherit the launcher's environment plus the graph's ``env``; the launcher makes

@@ -1,6 +1,11 @@
 """The per-step messages (Observation, HybridAction, Transition) as CDR bytes, without
 message objects (docs/ros.md, "Lockstep speed").
 
+Why a hand-written codec instead of rclpy's typed messages: on the per-step path a typed
+message costs 14-17 us to receive and 7 us to build per message, against about 2 us here
+(measured in docs/ros_performance.md, "The per-step path carries no message objects"),
+which is most of a lockstep step's budget at four nodes per step.
+
 A typed rclpy subscription turns every sample into a Python message object (the generated
 ``__init__`` builds a ``Header`` and a ``Time``, every field goes through a property
 setter), and a typed publish converts that object back field by field before rmw

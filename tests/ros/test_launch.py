@@ -88,7 +88,7 @@ def test_shipped_training_and_evaluation_graphs_load() -> None:
     from chpo_core.config import TrainConfig
     from chpo_ros.launch.graph import training_graph
 
-    graph = load_graph(REPO / "chpo_ros" / "graphs" / "train.yaml")
+    graph = load_graph(REPO / "chpo_ros" / "launch" / "graphs" / "train.yaml")
     insts = {i.fqn: i for i in graph.instances()}
     policy, learner = insts["/policy"].params, insts["/learner"].params
     train_fields = set(TrainConfig.__dataclass_fields__)
@@ -107,7 +107,7 @@ def test_shipped_training_and_evaluation_graphs_load() -> None:
     data = training_graph("parking", num_envs=2, seed=3, train={"num_zones": 2})
     sims = [i for i in load_graph(data).instances() if i.name == "sim"]
     assert [s.params["seed"] for s in sims] == [3000, 3001]
-    graph = load_graph(REPO / "chpo_ros" / "graphs" / "eval.yaml")
+    graph = load_graph(REPO / "chpo_ros" / "launch" / "graphs" / "eval.yaml")
     assert graph.exit_on == ["sim"] and graph.nodes[0].params["deterministic"] is True
 
 
