@@ -44,7 +44,7 @@ import functools
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -337,6 +337,37 @@ class RolloutAssembler:
             self.stats.partial_episodes += 1
             return None
         return result
+
+    # -- resuming ---------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """What a learner restarted from its checkpoint needs to continue this assembler
+        exactly: per env the last transition a rollout consumed and the running totals of
+        the episode it is in. Plain Python values (``torch.load(weights_only=True)``-safe)."""
+        return {"consumed": [None if c is None else list(c) for c in self._consumed],
+                "runs": [{"next_key": None if r.next_key is None else list(r.next_key),
+                          "complete": r.complete, "steps": r.steps, "ret": r.ret,
+                          "cost": [float(c) for c in r.cost], "length": r.length}
+                         for r in self._runs]}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`state_dict`: the transitions a restarted learner receives
+        again (the recorder's topic keeps a history for late joiners) at or before what was
+        consumed are ``late`` (neither used nor tallied twice); the episode that spans the
+        restart keeps its totals."""
+        consumed, runs = state["consumed"], state["runs"]
+        if len(consumed) != self.num_envs or len(runs) != self.num_envs:
+            raise ValueError(f"assembler state of {len(consumed)} env(s), this learner has "
+                             f"{self.num_envs}")
+        for env, (key, saved) in enumerate(zip(consumed, runs, strict=True)):
+            self._consumed[env] = None if key is None else (int(key[0]), int(key[1]))
+            run = self._runs[env]
+            run.next_key = (None if saved["next_key"] is None
+                            else (int(saved["next_key"][0]), int(saved["next_key"][1])))
+            run.complete, run.steps = bool(saved["complete"]), int(saved["steps"])
+            run.ret, run.length = float(saved["ret"]), int(saved["length"])
+            run.cost = np.asarray(saved["cost"], dtype=np.float64)
+            if self._consumed[env] is not None:
+                self._fronts[env].advance(self._consumed[env])
 
     def advance(self, version: int) -> None:
         """The learner published ``version``: leftover usable transitions become stale."""

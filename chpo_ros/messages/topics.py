@@ -35,9 +35,12 @@ observation is ever answered from a cache), shallow (a lockstep sim has one in f
 
 TRANSITIONS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
-"""Recorded transitions: reliable and deep, so a slow learner loses nothing."""
+"""Recorded transitions: reliable and deep, so a slow learner loses nothing, and kept for
+late joiners, so a learner restarted live receives what was recorded while it was down
+(a TRANSIENT_LOCAL subscription needs a TRANSIENT_LOCAL publisher: publish transitions with
+this profile)."""
 
 QOS_OVERRIDES = QoSOverridingOptions(
     policy_kinds=(QoSPolicyKind.HISTORY, QoSPolicyKind.DEPTH, QoSPolicyKind.RELIABILITY,

@@ -3,7 +3,8 @@
     chpo-learner --ros-args -p env_namespaces:="['/env_0']" -p out_dir:=runs/ros_moving \\
         -p task:=moving -p seed:=0 -p rollout_steps:=200
 
-It listens to the recorder's ``transition`` topic (RELIABLE, depth 10000) and each env's
+It listens to the recorder's ``transition`` topic (RELIABLE, TRANSIENT_LOCAL, depth 10000) and
+each env's
 latched ``task_spec`` (refusing an env whose spec does not match the network), and is never
 on the control path: the sims and the policy do not wait for it except through the
 policy's on-policy pause. Per epoch:
@@ -28,6 +29,18 @@ before that, so no transition is produced that the learner could miss. After
 
 Without ``resume``, an ``out_dir`` that already holds a ``checkpoint.pt`` is refused (exit
 code 2, naming ``resume``) rather than overwritten from epoch 0.
+
+**Restarted live** (``-p resume:=OUT_DIR`` while the rest of the graph runs): the learner
+loads the checkpoint of its last epoch, which also holds its assembler's state (what each
+env's rollouts consumed, the running episode totals), and publishes that version again (a
+policy that has it already ignores it). The recorder's transition topic keeps the last
+10000 transitions for late joiners (TRANSIENT_LOCAL), so the restarted learner receives the
+transitions it had not used yet, among them the ones recorded while it was down: it trains
+the next epoch from them and the policy, held by its on-policy pause, gets the next version.
+What was consumed before the restart is counted ``late`` and neither used nor tallied
+again, so the run continues as if the learner had never stopped (bit for bit, tested), as
+long as the transitions since its last checkpoint fit the history (10000, e.g. 3 epochs of
+Moving's 3200 steps; the learner checkpoints every epoch).
 """
 
 from __future__ import annotations
@@ -81,6 +94,9 @@ PROBE_S = 1.0
 """How long a stalled env's observation topic is listened to, to tell a stuck recorder
 from a stuck sim."""
 CHECKPOINT_NAME = "checkpoint.pt"
+ASSEMBLY_KEY = "ros_assembly"
+"""Checkpoint entry of the learner's assembler state (:meth:`RolloutAssembler.state_dict`);
+headless ``chpo train --resume`` ignores it."""
 
 
 @dataclass(frozen=True)
@@ -242,6 +258,14 @@ class LearnerNode(ChpoNode):
             inputs=InputSpec(spec.obs_dim, spec.num_costs, spec.num_discrete, spec.num_params),
             env_names=list(self.env_index),
             on_reject=lambda env, line: self.get_logger().warning(line))
+        if resume_state is not None and ASSEMBLY_KEY in resume_state:
+            # A learner restarted live: what its rollouts consumed before the restart is not
+            # used or tallied again when the recorder's history delivers it once more.
+            try:
+                self.assembler.load_state_dict(resume_state[ASSEMBLY_KEY])
+            except (KeyError, IndexError, TypeError, ValueError) as err:
+                raise ValueError(f"parameter resume: {cfg.resume!r} holds an assembler state "
+                                 f"this learner cannot use: {err}") from None
         self.stall_watch = StallWatch(len(namespaces), cfg.stall_timeout)
         self.spec_ok: dict[str, bool | None] = dict.fromkeys(self.env_index)
         for ns in namespaces:
@@ -370,8 +394,12 @@ class LearnerNode(ChpoNode):
         self._maybe_update()
 
     def _maybe_update(self) -> None:
-        if not self.started or self.finished or not self.assembler.ready():
-            return
+        # A loop: after a live restart the recorder's history may already hold the
+        # transitions of the next versions (the policy was ahead of the checkpoint).
+        while self.started and not self.finished and self.assembler.ready():
+            self._update()
+
+    def _update(self) -> None:
         if self._pending_cfg is not None:
             self._apply_config(self._pending_cfg)
         num_stale = self.assembler.epoch_stale
@@ -459,7 +487,8 @@ class LearnerNode(ChpoNode):
     def _publish_version(self, row: dict[str, Any] | None, stats: dict[str, Any] | None = None,
                          num_stale: int = 0) -> None:
         algo = self.algo
-        path = save_checkpoint(algo.state_dict(), self.out / CHECKPOINT_NAME).resolve()
+        state = {**algo.state_dict(), ASSEMBLY_KEY: self.assembler.state_dict()}
+        path = save_checkpoint(state, self.out / CHECKPOINT_NAME).resolve()
         names = algo.task.spec.cost_names
         estimate = np.full(len(names), np.nan)
         if row is not None:

@@ -230,3 +230,68 @@ def test_the_learner_reports_an_env_that_stops_mid_epoch(context, tmp_path,
     assert learner.algo.epoch == 1
     saved = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
     assert saved["counters"]["epoch"] == 1
+
+
+@pytest.mark.parametrize("ahead", [False, True], ids=["at-checkpoint", "policy-ahead"])
+def test_a_learner_restarted_live_continues_the_run_bit_for_bit(context, tmp_path,
+                                                                ahead) -> None:
+    """The learner dies after epoch 1 (no clean shutdown) while the graph goes on; the
+    policy answers version 1 until its on-policy pause holds every env. A learner started
+    with ``resume`` on the run folder rejoins: the recorder's history gives it the
+    transitions recorded while it was down, it trains epoch 2 from them, the policy takes
+    version 2, and the run ends with exactly headless training's weights and rows. With
+    ``ahead``, its checkpoint is one epoch behind the policy (the learner died after
+    publishing version 2 but with the checkpoint of epoch 1 on disk): it retrains epoch 2
+    from the history and catches up."""
+    num_envs = 2
+    train = tiny(num_envs, epochs=4)
+    out = tmp_path / "run"
+    executor = make_executor("single", context)
+    learner, recorder, policy, sims = training_nodes(context, out, train,
+                                                     [f"/env_{i}" for i in range(num_envs)])
+    nodes = [learner, recorder, policy, *sims]
+    for node in nodes:
+        executor.add_node(node)
+    restarted = None
+    try:
+        assert spin_until(executor, lambda: learner.algo.epoch == 1, 60.0)
+        saved = (out / "checkpoint.pt").read_bytes()
+        if ahead:
+            assert spin_until(executor, lambda: learner.algo.epoch == 2, 60.0)
+        version = learner.algo.epoch
+        assert spin_until(executor, lambda: policy.core.version == version, 10.0)
+        if ahead:  # as if it had died before saving epoch 2
+            (out / "checkpoint.pt").write_bytes(saved)
+        executor.remove_node(learner)  # gone: no last message, nothing flushed
+        learner.destroy_node()
+        nodes.remove(learner)
+        assert spin_until(executor, lambda: all(policy.core.held(e) for e in range(num_envs)),
+                          30.0)
+        assert policy.core.version == version
+        restarted = LearnerNode(context=context, parameter_overrides=params(
+            env_namespaces=[f"/env_{i}" for i in range(num_envs)], out_dir=str(out),
+            resume=str(out), tensorboard=False, stats_period=0.0, **train))
+        assert restarted.algo.epoch == 1
+        nodes.append(restarted)
+        executor.add_node(restarted)
+        assert spin_until(executor, lambda: restarted.finished, 60.0), (
+            restarted.assembler.stats)
+        assert spin_until(executor, lambda: policy.core.version == 4, 10.0)
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        for node in nodes:
+            node.destroy_node()
+    algo, rows = headless(train, num_envs)
+    assert restarted is not None
+    assert_same_weights(restarted.algo.model.state_dict(), algo.model.state_dict())
+    assert_same_weights(policy.core.model.state_dict(), algo.model.state_dict())
+    assert_same_rows(out / "progress.csv", rows)
+    stats = restarted.assembler.stats
+    per_epoch = train["rollout_steps"] * num_envs
+    # epoch 1's transitions came again from the history and were not used twice; every
+    # later one was used once; nothing recorded was lost
+    assert stats.late == per_epoch
+    assert stats.used == 3 * per_epoch
+    assert stats.stale == stats.fallback == stats.gaps == 0
+    for s in sims:
+        assert s.core.stats.fallbacks == 0
