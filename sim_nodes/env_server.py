@@ -130,8 +130,7 @@ class EnvServerNode(ChpoNode):
         self.obs_pub = self.create_publisher(Observation, itf.OBSERVATION, itf.CONTROL,
                                              qos_overriding_options=itf.QOS_OVERRIDES)
         # raw: the callback gets the serialised sample, decoded by chpo_ros.messages.wire (no
-        # message
-        # objects on the per-step path; docs/ros.md, "Lockstep speed")
+        # message objects on the per-step path; docs/ros.md, "Lockstep speed")
         self.action_sub = self.create_subscription(
             HybridAction, itf.ACTION, self._on_action, itf.CONTROL,
             qos_overriding_options=itf.QOS_OVERRIDES, raw=True)
@@ -157,9 +156,8 @@ class EnvServerNode(ChpoNode):
 
     def _publish(self, items: Iterable[ObservationData], as_message: bool = False
                  ) -> Observation | None:
-        """Publish ``items`` (serialised by ``chpo_ros.messages.wire``); with ``as_message`` the
-        last
-        one is also returned as a message (the ``reset_task`` response)."""
+        """Publish ``items`` (serialised by ``chpo_ros.messages.wire``); with ``as_message``
+        the last one is also returned as a message (the ``reset_task`` response)."""
         msg = None
         stamp = self._now_ns()
         for data in items:

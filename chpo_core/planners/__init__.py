@@ -1,11 +1,9 @@
 """Scripted reference controllers (they give the figures an RL result is compared with).
 
-* :mod:`chpo_core.planners.point_controllers`: controllers for Moving, Sliding and HardMove that
-  read
-  only the observation.
+* :mod:`chpo_core.planners.point_controllers`: controllers for Moving, Sliding and HardMove
+  that read only the observation.
 * :mod:`chpo_core.planners.parking_planner`: :class:`ParkingPlanner` (hybrid-A* search over
-  Parking's
-  primitives, reading the true state) and :func:`evaluate_planner`.
+  Parking's primitives, reading the true state) and :func:`evaluate_planner`.
 
 :func:`controller_policy` gives the right one for any task as a batch policy for
 :func:`chpo_core.rollout.run_episodes`.

@@ -521,8 +521,8 @@ def join_transition_data(obs: ObservationData, action: ActionData | None,
                          fallback: tuple[int, Any] | None = None, stamp_ns: int = 0
                          ) -> TransitionData:
     """:func:`join_transition` on the parsed twins (what the recorder does per step, with
-    ``chpo_ros.messages.wire`` decoding and encoding the samples): the same checks, the same
-    fields."""
+    ``chpo_ros.messages.wire`` decoding and encoding the samples): the same checks, the
+    same fields."""
     key = _check_pairing(obs, action, next_obs)
     if action is not None:
         k, p = action.discrete, action.params

@@ -229,8 +229,8 @@ class PolicyNode(ChpoNode):
                                             qos_overriding_options=itf.QOS_OVERRIDES)
             self.create_subscription(TaskSpecMsg, prefix + itf.TASK_SPEC,
                                      functools.partial(self._on_spec, env), itf.LATCHED)
-            # raw: serialised samples, decoded by chpo_ros.messages.wire (docs/ros.md, "Lockstep
-            # speed");
+            # raw: serialised samples, decoded by chpo_ros.messages.wire (docs/ros.md,
+            # "Lockstep speed");
             # the per-step path keeps the plain closure it was benchmarked with
             def on_obs(msg: bytes, env: _Env = env) -> None:
                 self._on_obs(env, msg)

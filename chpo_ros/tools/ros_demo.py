@@ -1,9 +1,8 @@
 """The ROS part of ``make demo``: continue the headless demo's CHPO run through the nodes,
 then evaluate the result through the nodes, next to headless evaluations.
 
-    python -m chpo_ros.tools.ros_demo --run runs/demo --out runs/demo/ros [--epochs 20] [--num-envs
-    4]
-        [--episodes 40]
+    python -m chpo_ros.tools.ros_demo --run runs/demo --out runs/demo/ros [--epochs 20] \\
+        [--num-envs 4] [--episodes 40]
 
 1. **Training through the graph** (``chpo-launch``, processes): ``--num-envs`` lockstep
    ``chpo-sim`` nodes serving the run's task, ``chpo-policy`` (train mode, starting from the
