@@ -8,6 +8,13 @@ Start-up gate: the first observation is published only once ``wait_for_subscribe
 subscriptions have matched the observation publisher and (lockstep) ``wait_for_action_
 publishers`` publishers have matched the action subscription, so no step is lost to a
 start-order race and no fallback is applied before a policy exists.
+
+Rejoining nodes (lockstep): when a new subscription matches the observation publisher while
+a step waits for its action (a policy or recorder restarted live, a second policy), the
+pending observation is published once more, unchanged, so the newcomer can answer or pair
+it instead of the sim waiting for an answer that nobody will send. Nodes that already have
+it ignore the copy (the policy sees ids it has answered, the recorder counts a duplicate);
+``resent`` counts these copies.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ from chpo_msgs.msg import TaskSpec as TaskSpecMsg
 from chpo_msgs.srv import ResetTask
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks
 
 from chpo_ros.messages import topics as itf
 from chpo_ros.messages.conversions import (
@@ -36,6 +44,8 @@ from sim_nodes.backends import EnvBackend
 from sim_nodes.loop import LockstepLoop, RealtimeLoop
 
 GATE_PERIOD_S = 0.02
+REJOIN_PERIOD_S = 0.1
+"""How often a lockstep sim looks for newly matched observation subscribers."""
 MAX_SEED = 2**31 - 1
 
 
@@ -127,8 +137,11 @@ class EnvServerNode(ChpoNode):
 
         self.spec_pub = self.create_publisher(TaskSpecMsg, itf.TASK_SPEC, itf.LATCHED,
                                               qos_overriding_options=itf.QOS_OVERRIDES)
-        self.obs_pub = self.create_publisher(Observation, itf.OBSERVATION, itf.CONTROL,
-                                             qos_overriding_options=itf.QOS_OVERRIDES)
+        self._newcomer = False
+        """A subscription matched the observation publisher since the last check."""
+        self.obs_pub = self.create_publisher(
+            Observation, itf.OBSERVATION, itf.CONTROL, qos_overriding_options=itf.QOS_OVERRIDES,
+            event_callbacks=PublisherEventCallbacks(matched=self._on_matched))
         # raw: the callback gets the serialised sample, decoded by chpo_ros.messages.wire (no
         # message objects on the per-step path; docs/ros.md, "Lockstep speed")
         self.action_sub = self.create_subscription(
@@ -141,6 +154,13 @@ class EnvServerNode(ChpoNode):
         self._finish_timer: Any = None
         self._finish_started = 0.0
         self._gate_timer: Any = self.create_timer(GATE_PERIOD_S, self._try_start)
+        self._pending_sample: bytes | None = None
+        """The last non-terminal observation published (lockstep: what a newcomer gets)."""
+        self._subscribers_low = 0
+        """The fewest observation subscriptions seen since it was published."""
+        self.resent = 0
+        if cfg.lockstep:
+            self.create_timer(REJOIN_PERIOD_S, self._resend_to_newcomers)
         self._stats_timer = (self.create_timer(cfg.stats_period, self._log_stats)
                              if cfg.stats_period > 0 else None)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -165,6 +185,9 @@ class EnvServerNode(ChpoNode):
             sample = encode_observation(data)
             if not data.done:
                 self.core.sent(data, time.monotonic())
+                self._pending_sample = sample
+                self._subscribers_low = self.obs_pub.get_subscription_count()
+                self._newcomer = False
             self.obs_pub.publish(sample)
             if as_message:
                 msg = build_observation(data)
@@ -223,6 +246,24 @@ class EnvServerNode(ChpoNode):
                 self._publish(out)
         else:
             self.core.on_action(action, now)
+
+    def _on_matched(self, status: Any) -> None:
+        if status.total_count_change > 0:  # also a subscription that replaced another
+            self._newcomer = True
+
+    def _resend_to_newcomers(self) -> None:
+        """Lockstep: the pending observation again if a subscription has matched since it
+        was published (module docstring, "Rejoining nodes"). The matched event catches a
+        subscription that replaced another between two checks; the count, one that came
+        while events were not delivered."""
+        count = self.obs_pub.get_subscription_count()
+        waiting = self.core.started and not self.core.finished and self._finish_timer is None
+        newcomer = self._newcomer or count > self._subscribers_low
+        if waiting and self._pending_sample is not None and newcomer:
+            self.obs_pub.publish(self._pending_sample)
+            self.resent += 1
+        self._newcomer = False
+        self._subscribers_low = count if waiting else 0
 
     def _on_timeout(self) -> None:
         out = self.core.on_timeout(time.monotonic())  # type: ignore[union-attr]
@@ -283,7 +324,7 @@ class EnvServerNode(ChpoNode):
         stats = self.core.stats
         lat = self.core.latency_summary()
         text = ", ".join(f"{k}={v}" for k, v in stats.as_dict().items()
-                         if k != "last_rejection")
+                         if k != "last_rejection") + f", resent={self.resent}"
         for label, part in (("action latency", lat), ("step 0", lat["first_step"]),
                             ("step period", lat["step_period"])):
             if part["count"]:

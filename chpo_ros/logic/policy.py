@@ -204,6 +204,8 @@ class PolicyStats:
     and reason: ``rejections``)."""
     resyncs: int = 0
     """Times an env's ids came back to its stream after a stray jump (``IdWindow``)."""
+    top_ups: int = 0
+    """Times the learner asked for more transitions of the current version (``top_up``)."""
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -444,6 +446,17 @@ class PolicyLogic:
         self.active = True
         self.used = [0] * self.num_envs
         self.stats.updates += 1
+        return self._release()
+
+    def top_up(self, version: int) -> list[tuple[int, ActionData]]:
+        """The learner asks for more transitions of ``version`` (a ``top_up`` update): if it
+        is the current version, every env may answer ``rollout_steps`` more under it (the
+        held ones at once); returns the answers to publish. Otherwise nothing changes."""
+        if not self.active or version != self.version:
+            self.stats.ignored_updates += 1
+            return []
+        self.used = [0] * self.num_envs
+        self.stats.top_ups += 1
         return self._release()
 
     def check_stall(self, now: float) -> tuple[list[tuple[int, ActionData]], list[int]]:

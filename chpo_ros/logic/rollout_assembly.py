@@ -338,6 +338,22 @@ class RolloutAssembler:
             return None
         return result
 
+    def adopt_parked(self, env: int) -> int:
+        """Take env ``env``'s parked transitions (ids far ahead, waiting for a successor)
+        into its stream now; returns how many were taken as usable. The learner calls it
+        when the env stalls: a sim restarted live starts with ids far above its old ones, and
+        its second transition may never come, because the policy's on-policy pause holds the
+        env until the epoch that needs the first one is complete."""
+        front = self._fronts[env]
+        items = sorted(front.parked.items())
+        front.parked.clear()
+        used = 0
+        for key, t in items:
+            self.stats.parked -= 1
+            front.advance(key)
+            used += self._store(env, key, t) == "used"
+        return used
+
     # -- resuming ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         """What a learner restarted from its checkpoint needs to continue this assembler
@@ -359,15 +375,16 @@ class RolloutAssembler:
             raise ValueError(f"assembler state of {len(consumed)} env(s), this learner has "
                              f"{self.num_envs}")
         for env, (key, saved) in enumerate(zip(consumed, runs, strict=True)):
-            self._consumed[env] = None if key is None else (int(key[0]), int(key[1]))
+            consumed_key = None if key is None else (int(key[0]), int(key[1]))
+            self._consumed[env] = consumed_key
             run = self._runs[env]
             run.next_key = (None if saved["next_key"] is None
                             else (int(saved["next_key"][0]), int(saved["next_key"][1])))
             run.complete, run.steps = bool(saved["complete"]), int(saved["steps"])
             run.ret, run.length = float(saved["ret"]), int(saved["length"])
             run.cost = np.asarray(saved["cost"], dtype=np.float64)
-            if self._consumed[env] is not None:
-                self._fronts[env].advance(self._consumed[env])
+            if consumed_key is not None:
+                self._fronts[env].advance(consumed_key)
 
     def advance(self, version: int) -> None:
         """The learner published ``version``: leftover usable transitions become stale."""

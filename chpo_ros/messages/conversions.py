@@ -624,6 +624,7 @@ class PolicyUpdateData(NamedTuple):
     num_transitions_used: int = 0
     num_stale_transitions: int = 0
     stamp_ns: int = 0
+    top_up: bool = False
 
 
 def _check_sha256(digest: str) -> str:
@@ -651,6 +652,7 @@ def build_policy_update(data: PolicyUpdateData, *, num_costs: int | None = None
     msg.num_episodes = int(data.num_episodes)
     msg.num_transitions_used = int(data.num_transitions_used)
     msg.num_stale_transitions = int(data.num_stale_transitions)
+    msg.top_up = bool(data.top_up)
     return msg
 
 
@@ -664,5 +666,5 @@ def parse_policy_update(msg: PolicyUpdate, *, num_costs: int | None = None,
                  num_costs, copy),
         read_f64(msg.lagrange_multipliers, "PolicyUpdate.lagrange_multipliers", None, copy),
         float(msg.episodic_reward), int(msg.num_episodes), int(msg.num_transitions_used),
-        int(msg.num_stale_transitions), stamp_to_ns(msg.header.stamp),
+        int(msg.num_stale_transitions), stamp_to_ns(msg.header.stamp), bool(msg.top_up),
     )

@@ -287,6 +287,9 @@ class LearnerNode(ChpoNode):
         self.nonfinite_updates = 0
         """Epochs whose update was undone because it made the weights non-finite."""
         self.stall_reports: list[str] = []
+        self._last_update: PolicyUpdateData | None = None
+        self.top_ups = 0
+        """Times this learner asked the policy for more transitions of a version."""
         self._since_usable: list[collections.Counter[str]] = [
             collections.Counter() for _ in namespaces]
         """Per env: how its transitions were classified since its last usable one."""
@@ -437,6 +440,15 @@ class LearnerNode(ChpoNode):
         counts = self.assembler.counts()
         steps = self.assembler.rollout_steps
         stalled = [i for i in watch.stalled(counts, steps, now) if i not in watch.reported]
+        adopted = [(i, n) for i in stalled if (n := self.assembler.adopt_parked(i))]
+        if adopted:  # a sim restarted live: its ids jumped and the pause holds its 2nd step
+            for i, n in adopted:
+                watch.progress(i, now)
+                self.get_logger().warning(
+                    f"[{list(self.env_index)[i]}] stalled with {n} transition(s) whose ids are "
+                    "far ahead of its stream (a restarted sim or bridge): taken")
+            self._maybe_update()
+            return
         causes = [(i, cause) for i in stalled if (cause := self._stall_cause(i, now))]
         if not causes:
             return
@@ -453,8 +465,12 @@ class LearnerNode(ChpoNode):
             self.exit_code = EXIT_STALLED
             self.finished = True
             return
+        # Transitions the policy counted as answered may never have been recorded (a
+        # recorder restarted live): ask for more of this version, so the epoch can complete.
+        self._ask_for_more()
         self.get_logger().error(
-            f"{head}Waiting for it, or stop and continue without it with resume:={self.out}")
+            f"{head}Asked the policy for more transitions of version {self.algo.epoch}; "
+            f"waiting, or stop and continue without it with resume:={self.out}")
 
     def _stall_cause(self, env: int, now: float) -> str | None:
         """Why env ``env`` gives no usable transition (:func:`stall_cause`); None while its
@@ -494,7 +510,7 @@ class LearnerNode(ChpoNode):
         if row is not None:
             estimate = np.array([row[f"switch/cost_estimate{'' if i == 0 else '_' + n}"]
                                  for i, n in enumerate(names)], dtype=np.float64)
-        self.update_pub.publish(build_policy_update(PolicyUpdateData(
+        self._last_update = PolicyUpdateData(
             version=algo.epoch, checkpoint_path=str(path), sha256=sha256_of(path),
             epoch=algo.epoch, global_step=algo.global_step,
             cost_update=bool(row is not None and row["switch/branch"] == "cost"),
@@ -502,8 +518,20 @@ class LearnerNode(ChpoNode):
             episodic_reward=float(stats["episodic_return"]) if stats else float("nan"),
             num_episodes=int(stats["episodes"]) if stats else 0,
             num_transitions_used=algo.config.steps_per_epoch if row is not None else 0,
-            num_stale_transitions=num_stale, stamp_ns=self.get_clock().now().nanoseconds),
-            num_costs=len(names)))
+            num_stale_transitions=num_stale, stamp_ns=self.get_clock().now().nanoseconds)
+        self.update_pub.publish(build_policy_update(self._last_update, num_costs=len(names)))
+
+    def _ask_for_more(self) -> None:
+        """The current version again as a ``top_up`` update: a policy holding its envs in
+        its on-policy pause answers another rollout's worth under it, so an epoch that lost
+        transitions (a recorder restarted live, ...) can still complete."""
+        last = self._last_update
+        if last is None:
+            return
+        self.top_ups += 1
+        data = last._replace(top_up=True, stamp_ns=self.get_clock().now().nanoseconds)
+        self.update_pub.publish(build_policy_update(
+            data, num_costs=len(self.algo.task.spec.cost_names)))
 
     # -- runtime parameters ---------------------------------------------------------------
     def _on_set_parameters(self, parameters: list[Any]) -> SetParametersResult:

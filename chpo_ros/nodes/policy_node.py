@@ -360,6 +360,13 @@ class PolicyNode(ChpoNode):
         except ValueError as err:
             self.get_logger().error(f"PolicyUpdate ignored: {err}")
             return
+        if data.top_up and self.core.active and data.version == self.core.version:
+            answers = self.core.top_up(data.version)
+            self.get_logger().warning(
+                f"the learner asks for more transitions of version {data.version} (some "
+                f"were lost): {len(answers)} held env(s) answered")
+            self._publish(answers)
+            return
         if not self.core.accepts(data.version):
             self.core.stats.ignored_updates += 1
             return

@@ -32,3 +32,9 @@ uint32 num_episodes
 uint32 num_transitions_used
 # Transitions from older policy versions received and discarded (not on-policy).
 uint32 num_stale_transitions
+
+# True: the same version and weights again, asking the policy for more transitions of it
+# (the learner still lacks some: a recorder restarted live, a lost step). A policy already
+# on this version answers another rollout's worth under it instead of holding its envs; a
+# policy on an older version treats the message as an ordinary update.
+bool top_up

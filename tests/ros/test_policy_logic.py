@@ -130,6 +130,23 @@ def test_on_policy_pause_holds_after_rollout_steps_until_a_newer_version() -> No
     assert core.used == [1]
 
 
+def test_a_top_up_releases_held_envs_under_the_same_version() -> None:
+    """The learner lost transitions and asks for more of the current version: the held env
+    is answered at once under it, and may answer rollout_steps more; a top-up of another
+    version changes nothing."""
+    core = PolicyLogic(model(), 1, rollout_steps=2)
+    for k in range(2):
+        assert len(core.observe(0, obs(0, k))) == 1
+    assert core.observe(0, obs(0, 2)) == [] and core.held(0)
+    assert core.top_up(1) == [] and core.held(0)  # not the current version: ignored
+    assert core.stats.ignored_updates == 1 and core.stats.top_ups == 0
+    out = core.top_up(0)
+    assert [(a.step_id, a.policy_version) for _, a in out] == [(2, 0)]
+    assert core.stats.top_ups == 1 and core.used == [1]
+    assert len(core.observe(0, obs(0, 3))) == 1
+    assert core.observe(0, obs(0, 4)) == [] and core.held(0)  # the pause holds again
+
+
 def test_answers_the_sim_did_not_apply_do_not_count() -> None:
     """A fallback (timeout / rejection) or a cut step makes no on-policy transition, so
     the env may answer one more step in the epoch (the learner needs rollout_steps)."""

@@ -295,3 +295,105 @@ def test_a_learner_restarted_live_continues_the_run_bit_for_bit(context, tmp_pat
     assert stats.stale == stats.fallback == stats.gaps == 0
     for s in sims:
         assert s.core.stats.fallbacks == 0
+
+
+def _replace_node(executor, nodes: list, old, new) -> None:
+    """``old`` vanishes (no last message: as after a SIGKILL) and ``new`` joins."""
+    executor.remove_node(old)
+    old.destroy_node()
+    nodes[nodes.index(old)] = new
+    executor.add_node(new)
+
+
+@pytest.mark.parametrize("role", ["policy", "sim"])
+def test_a_policy_or_sim_restarted_live_rejoins_and_nothing_is_lost(context, tmp_path,
+                                                                    role) -> None:
+    """The policy (or env_1's sim) vanishes in the middle of epoch 2's collection and a new
+    one starts. A restarted policy takes the learner's latched version and gets the pending
+    observations again (a lockstep sim re-sends its pending observation to a newly matched
+    subscriber); a restarted sim starts a new episode with higher ids, which the policy, the
+    recorder and the learner take. Training completes every epoch, nothing is answered by
+    the fallback, and every step the sims took became a recorded transition."""
+    num_envs = 2
+    train = tiny(num_envs, epochs=4)
+    namespaces = [f"/env_{i}" for i in range(num_envs)]
+    executor = make_executor("single", context)
+    learner, recorder, policy, sims = training_nodes(context, tmp_path / "run", train,
+                                                     namespaces, learner={"stall_timeout": 1.0})
+    nodes = [learner, recorder, policy, *sims]
+    for node in nodes:
+        executor.add_node(node)
+    steps_of_gone = 0
+    try:
+        assert spin_until(executor, lambda: learner.algo.epoch == 1, 60.0)
+        assert spin_until(executor, lambda: min(learner.assembler.counts()) >= 8, 30.0)
+        if role == "policy":
+            policy_params = params(env_namespaces=namespaces, wait_for_action_subscribers=2,
+                                   stats_period=0.0, **train)
+            new = PolicyNode(context=context, parameter_overrides=policy_params)
+            _replace_node(executor, nodes, policy, new)
+            policy = new
+        else:
+            steps_of_gone = sims[1].core.stats.steps
+            new = SimNode(context=context, namespace="/env_1", parameter_overrides=params(
+                task=TASK, seed=TRAIN_SEED_STRIDE * SEED + 7, training_mode=True,
+                wait_for_subscribers=2, stats_period=0.0))
+            _replace_node(executor, nodes, sims[1], new)
+            sims[1] = new
+        assert spin_until(executor, lambda: learner.finished, 60.0), (
+            learner.assembler.stats, learner.assembler.counts(), [s.resent for s in sims],
+            policy.core.stats, policy.core.version, policy.core.active,
+            [s.core.stats for s in sims])
+        assert spin_until(executor, lambda: policy.core.version == 4, 10.0)
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        for node in nodes:
+            node.destroy_node()
+    assert learner.algo.epoch == 4
+    with open(tmp_path / "run" / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["epoch"]) for r in rows] == [1, 2, 3, 4]
+    assert all(s.core.stats.fallbacks == 0 for s in sims)
+    if role == "policy":
+        assert sum(s.resent for s in sims) >= 1  # the newcomer got the pending steps
+    # every step taken became a transition (the last observation of each sim is open)
+    steps = sum(s.core.stats.steps for s in sims) + steps_of_gone
+    assert recorder.sequence >= steps - 1  # the vanished sim's last step may be open
+    assert learner.assembler.stats.used == 4 * train["rollout_steps"] * num_envs
+
+
+def test_a_recorder_restarted_live_rejoins_and_the_epoch_completes(context, tmp_path) -> None:
+    """The recorder vanishes in the middle of epoch 2's collection and a new one starts: it
+    gets each sim's pending observation again and pairs from there. The steps taken while no
+    recorder listened are lost (nothing recorded them), so the epoch lacks transitions the
+    policy counted as answered; after its ``stall_timeout`` the learner asks the policy for
+    more of the same version (a ``top_up`` update) and the run completes every epoch."""
+    num_envs = 2
+    train = tiny(num_envs, epochs=3)
+    namespaces = [f"/env_{i}" for i in range(num_envs)]
+    executor = make_executor("single", context)
+    learner, recorder, policy, sims = training_nodes(context, tmp_path / "run", train,
+                                                     namespaces, learner={"stall_timeout": 1.0})
+    nodes = [learner, recorder, policy, *sims]
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        assert spin_until(executor, lambda: learner.algo.epoch == 1, 60.0)
+        assert spin_until(executor, lambda: min(learner.assembler.counts()) >= 8, 30.0)
+        new = RecorderNode(context=context, parameter_overrides=params(
+            env_namespaces=namespaces, record_bag=False, stats_period=0.0))
+        _replace_node(executor, nodes, recorder, new)
+        assert spin_until(executor, lambda: learner.finished, 60.0), (
+            learner.assembler.stats, learner.assembler.counts(), policy.core.stats)
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        for node in nodes:
+            node.destroy_node()
+    assert learner.algo.epoch == 3
+    assert all(s.core.stats.fallbacks == 0 for s in sims)
+    assert sum(s.resent for s in sims) >= 1  # the new recorder got the pending steps
+    # every epoch trained on rollout_steps usable transitions per env
+    assert learner.assembler.stats.used == 3 * train["rollout_steps"] * num_envs
+    assert learner.top_ups == policy.core.stats.top_ups  # each request was answered
+    if learner.assembler.stats.gaps:  # steps were lost: only a top-up could finish the epoch
+        assert learner.top_ups >= 1
