@@ -29,7 +29,6 @@ from chpo_msgs.msg import TaskSpec as TaskSpecMsg
 from chpo_msgs.srv import ResetTask
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
-from rclpy.event_handler import PublisherEventCallbacks
 
 from chpo_ros.messages import topics as itf
 from chpo_ros.messages.conversions import (
@@ -137,11 +136,8 @@ class EnvServerNode(ChpoNode):
 
         self.spec_pub = self.create_publisher(TaskSpecMsg, itf.TASK_SPEC, itf.LATCHED,
                                               qos_overriding_options=itf.QOS_OVERRIDES)
-        self._newcomer = False
-        """A subscription matched the observation publisher since the last check."""
-        self.obs_pub = self.create_publisher(
-            Observation, itf.OBSERVATION, itf.CONTROL, qos_overriding_options=itf.QOS_OVERRIDES,
-            event_callbacks=PublisherEventCallbacks(matched=self._on_matched))
+        self.obs_pub = self.create_publisher(Observation, itf.OBSERVATION, itf.CONTROL,
+                                             qos_overriding_options=itf.QOS_OVERRIDES)
         # raw: the callback gets the serialised sample, decoded by chpo_ros.messages.wire (no
         # message objects on the per-step path; docs/ros.md, "Lockstep speed")
         self.action_sub = self.create_subscription(
@@ -187,7 +183,6 @@ class EnvServerNode(ChpoNode):
                 self.core.sent(data, time.monotonic())
                 self._pending_sample = sample
                 self._subscribers_low = self.obs_pub.get_subscription_count()
-                self._newcomer = False
             self.obs_pub.publish(sample)
             if as_message:
                 msg = build_observation(data)
@@ -224,6 +219,10 @@ class EnvServerNode(ChpoNode):
 
     # -- callbacks --------------------------------------------------------------------------
     def _try_start(self) -> None:
+        if self._gate_timer is None or self.core.started:
+            # The EventsExecutor may still deliver a tick of the gate timer queued before
+            # _start destroyed it: starting twice would begin a second first episode.
+            return
         cfg = self.cfg
         if self.obs_pub.get_subscription_count() < cfg.wait_for_subscribers:
             return
@@ -247,22 +246,17 @@ class EnvServerNode(ChpoNode):
         else:
             self.core.on_action(action, now)
 
-    def _on_matched(self, status: Any) -> None:
-        if status.total_count_change > 0:  # also a subscription that replaced another
-            self._newcomer = True
-
     def _resend_to_newcomers(self) -> None:
         """Lockstep: the pending observation again if a subscription has matched since it
-        was published (module docstring, "Rejoining nodes"). The matched event catches a
-        subscription that replaced another between two checks; the count, one that came
-        while events were not delivered."""
+        was published (module docstring, "Rejoining nodes"): the count of matched
+        subscriptions rose above its lowest since then. (A subscription that replaces another
+        within one check is not seen; a restarted node takes longer than that. rclpy's
+        publisher "matched" event would see it, but was seen to disturb the EventsExecutor.)"""
         count = self.obs_pub.get_subscription_count()
         waiting = self.core.started and not self.core.finished and self._finish_timer is None
-        newcomer = self._newcomer or count > self._subscribers_low
-        if waiting and self._pending_sample is not None and newcomer:
+        if waiting and self._pending_sample is not None and count > self._subscribers_low:
             self.obs_pub.publish(self._pending_sample)
             self.resent += 1
-        self._newcomer = False
         self._subscribers_low = count if waiting else 0
 
     def _on_timeout(self) -> None:

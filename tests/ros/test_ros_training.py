@@ -297,12 +297,16 @@ def test_a_learner_restarted_live_continues_the_run_bit_for_bit(context, tmp_pat
         assert s.core.stats.fallbacks == 0
 
 
-def _replace_node(executor, nodes: list, old, new) -> None:
-    """``old`` vanishes (no last message: as after a SIGKILL) and ``new`` joins."""
+def _replace_node(executor, nodes: list, old, make_new):
+    """``old`` vanishes (no last message: as after a SIGKILL) and ``make_new()`` starts half a
+    second later (a restart takes at least that); returns the new node."""
     executor.remove_node(old)
     old.destroy_node()
+    spin_until(executor, lambda: False, 0.5)
+    new = make_new()
     nodes[nodes.index(old)] = new
     executor.add_node(new)
+    return new
 
 
 @pytest.mark.parametrize("role", ["policy", "sim"])
@@ -330,16 +334,14 @@ def test_a_policy_or_sim_restarted_live_rejoins_and_nothing_is_lost(context, tmp
         if role == "policy":
             policy_params = params(env_namespaces=namespaces, wait_for_action_subscribers=2,
                                    stats_period=0.0, **train)
-            new = PolicyNode(context=context, parameter_overrides=policy_params)
-            _replace_node(executor, nodes, policy, new)
-            policy = new
+            policy = _replace_node(executor, nodes, policy, lambda: PolicyNode(
+                context=context, parameter_overrides=policy_params))
         else:
             steps_of_gone = sims[1].core.stats.steps
-            new = SimNode(context=context, namespace="/env_1", parameter_overrides=params(
-                task=TASK, seed=TRAIN_SEED_STRIDE * SEED + 7, training_mode=True,
-                wait_for_subscribers=2, stats_period=0.0))
-            _replace_node(executor, nodes, sims[1], new)
-            sims[1] = new
+            sims[1] = _replace_node(executor, nodes, sims[1], lambda: SimNode(
+                context=context, namespace="/env_1", parameter_overrides=params(
+                    task=TASK, seed=TRAIN_SEED_STRIDE * SEED + 7, training_mode=True,
+                    wait_for_subscribers=2, stats_period=0.0)))
         assert spin_until(executor, lambda: learner.finished, 60.0), (
             learner.assembler.stats, learner.assembler.counts(), [s.resent for s in sims],
             policy.core.stats, policy.core.version, policy.core.active,
@@ -380,9 +382,9 @@ def test_a_recorder_restarted_live_rejoins_and_the_epoch_completes(context, tmp_
     try:
         assert spin_until(executor, lambda: learner.algo.epoch == 1, 60.0)
         assert spin_until(executor, lambda: min(learner.assembler.counts()) >= 8, 30.0)
-        new = RecorderNode(context=context, parameter_overrides=params(
-            env_namespaces=namespaces, record_bag=False, stats_period=0.0))
-        _replace_node(executor, nodes, recorder, new)
+        _replace_node(executor, nodes, recorder, lambda: RecorderNode(
+            context=context, parameter_overrides=params(
+                env_namespaces=namespaces, record_bag=False, stats_period=0.0)))
         assert spin_until(executor, lambda: learner.finished, 60.0), (
             learner.assembler.stats, learner.assembler.counts(), policy.core.stats)
     finally:
