@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -144,3 +145,10 @@ def make_multiplier(config: Any, num_costs: int) -> LagrangeMultiplier | PIDLagr
                                      config.pid_ki, config.pid_kd, config.lagrange_max)
     return LagrangeMultiplier(num_costs, config.lagrange_init, config.lagrange_lr,
                               config.lagrange_max)
+
+
+def multiplier_columns(cost_names: Sequence[str], lam: np.ndarray) -> dict[str, float]:
+    """The ``progress.csv`` columns of the multipliers: ``lagrange/multiplier`` for the first
+    cost signal, ``lagrange/multiplier_<name>`` for the others."""
+    return {"lagrange/multiplier" + ("" if i == 0 else f"_{name}"): float(lam[i])
+            for i, name in enumerate(cost_names)}

@@ -15,6 +15,9 @@ episodic-cost estimate the constraint handling used and the limit), ``switch/bra
 methods), ``switch/ca_ratio`` (CHPO's C/A ratio; ``0`` for HPO, ``nan`` where it does not
 apply), ``lagrange/multiplier`` (Lagrangian methods), ``losses/*`` and ``time/rollout_s``,
 ``time/update_s``.
+
+:func:`start_run` is what every algorithm's constructor does first (threads, seed, task,
+cost limits, the training envs).
 """
 
 from __future__ import annotations
@@ -24,8 +27,9 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from chpo_core.algos.episodes import train_seeds
 from chpo_core.config import TrainConfig
-from chpo_core.tasks import HybridTask
+from chpo_core.tasks import HybridTask, HybridVectorEnv, make_task
 
 
 class ActionBatch(Protocol):
@@ -67,3 +71,24 @@ class Algorithm(Protocol):
         ...
 
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
+def start_run(cfg: TrainConfig) -> tuple[HybridTask[Any], np.ndarray, HybridVectorEnv[Any],
+                                         np.ndarray]:
+    """Set torch's threads and seed, then build the task, its cost limits (one per cost
+    signal; ``ValueError`` naming ``cost_limits`` otherwise) and the ``num_envs`` training
+    envs reset with :func:`~chpo_core.algos.episodes.train_seeds`.
+
+    ``cfg`` is resolved. Returns ``(task, cost_limits, env, obs)``.
+    """
+    assert cfg.num_envs is not None  # resolved
+    torch.set_num_threads(cfg.torch_threads)
+    torch.manual_seed(cfg.seed)
+    task: HybridTask[Any] = make_task(cfg.task, **cfg.task_kwargs())
+    spec = task.spec
+    if len(cfg.cost_limits) != spec.num_costs:
+        raise ValueError(f"cost_limits must have one entry per cost signal {spec.cost_names}, "
+                         f"got {list(cfg.cost_limits)}")
+    env = HybridVectorEnv(task, num_envs=cfg.num_envs)
+    obs, _ = env.reset(seed=train_seeds(cfg.seed, cfg.num_envs))
+    return task, np.asarray(cfg.cost_limits), env, obs
