@@ -137,3 +137,30 @@ class ObsNormalizer(nn.Module):
         m2 = self.var * self.count + b_var * b_count + delta.pow(2) * self.count * b_count / total
         self.var.copy_(m2 / total)
         self.count.copy_(total)
+
+
+# -- the off-policy baselines' networks (chpo_core.algos.offpolicy) ------------------------------
+def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, out_gain: float = 1.0) -> nn.Sequential:
+    """``in_dim -> hidden... -> out_dim`` ReLU MLP; orthogonal init (gain sqrt 2, output
+    layer ``out_gain``), zero biases (as :class:`EnsembleMLP`). The off-policy baselines'
+    building block, with Table 2's hidden sizes (:data:`HIDDEN_SIZES`)."""
+    layers: list[nn.Module] = []
+    sizes = [in_dim, *hidden]
+    for fan_in, fan_out in pairwise(sizes):
+        layers += [nn.Linear(fan_in, fan_out), nn.ReLU()]
+    layers.append(nn.Linear(sizes[-1], out_dim))
+    for i, layer in enumerate(m for m in layers if isinstance(m, nn.Linear)):
+        last = i == len(hidden)
+        nn.init.orthogonal_(layer.weight, gain=out_gain if last else math.sqrt(2.0))
+        nn.init.zeros_(layer.bias)
+    return nn.Sequential(*layers)
+
+
+@torch.no_grad()
+def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """``theta' <- tau theta + (1 - tau) theta'`` for every parameter (buffers copied): the
+    target networks of the off-policy baselines."""
+    for p_target, p_source in zip(target.parameters(), source.parameters(), strict=True):
+        p_target.mul_(1.0 - tau).add_(p_source, alpha=tau)
+    for b_target, b_source in zip(target.buffers(), source.buffers(), strict=True):
+        b_target.copy_(b_source)
