@@ -13,7 +13,7 @@ torch tensors. :meth:`ReplayBuffer.state_dict` holds the filled part as tensors,
 checkpoint with the buffer loads with ``torch.load(weights_only=True)``.
 
 Monte-Carlo returns (for the critics' mixed targets, Hausknecht & Stone's on-policy/off-policy
-mixing; :func:`chpo_core.offpolicy.mix_monte_carlo`): every row also holds the discounted
+mixing; :func:`chpo_core.losses.mix_monte_carlo`): every row also holds the discounted
 return ``G_t = r_t + gamma G_{t+1}`` of reward and costs from that step to the end of its
 episode, filled in by :meth:`ReplayBuffer.finish_episodes` when the episode terminates
 (``NaN`` until then, and for an episode that was truncated, whose return is unknown).

@@ -12,17 +12,14 @@ import pytest
 import torch
 
 from chpo_core.algos import ALGORITHMS, load_actor, make_algorithm
+from chpo_core.algos.offpolicy import linear_schedule
 from chpo_core.algos.paddpg_lag import PADDPGLag, actor_loss, td_target
 from chpo_core.algos.pdqn_rco import PDQNRco, param_objective, rcpo_target
 from chpo_core.checkpoint import load_checkpoint
 from chpo_core.cli import main
 from chpo_core.config import LAGRANGIAN_ALGOS, TrainConfig
-from chpo_core.offpolicy import (
-    invert_gradients,
-    linear_schedule,
-    mix_monte_carlo,
-    polyak_update,
-)
+from chpo_core.losses import invert_gradients, mix_monte_carlo
+from chpo_core.networks import polyak_update
 from chpo_core.replay import ReplayBuffer
 from chpo_core.training import TIME_COLUMNS, train
 

@@ -19,20 +19,20 @@ One gradient step (:meth:`PADDPGLag.update`, on a replay minibatch):
    n`` steps of the env and the bootstrap is ``gamma^j Q'(s_{t+j}, mu'(s_{t+j}))``
    (:meth:`~chpo_core.replay.ReplayBuffer.sample`; stopped at an episode's end).
    ``mc_beta > 0`` (off by default): both targets are mixed with the episode's Monte-Carlo
-   returns, ``beta G + (1 - beta) y`` (:func:`~chpo_core.offpolicy.mix_monte_carlo`;
+   returns, ``beta G + (1 - beta) y`` (:func:`~chpo_core.losses.mix_monte_carlo`;
    Hausknecht & Stone's mixing, MP-DQN's ``PADDPGAgent``), where the episode has terminated.
 2. Actor: the objective ``J = (Q_r - lambda . Q_c) / (1 + sum lambda)`` at ``a = mu(s)``,
    i.e. the loss ``(-Q_r + lambda . Q_c) / (1 + sum lambda)`` (:func:`actor_loss`; the
    division keeps the step size comparable across lambda, as HPPO-Lag's advantage mix).
-   ``dJ/da`` goes through :func:`~chpo_core.offpolicy.invert_gradients` (the bounded
+   ``dJ/da`` goes through :func:`~chpo_core.losses.invert_gradients` (the bounded
    outputs: every score and parameter) and is then backpropagated through the actor, as in
    Hausknecht & Stone and MP-DQN's ``PADDPGAgent``.
 3. Polyak averaging of the three target networks with ``tau``.
 
 ``lambda >= 0`` is updated once per epoch from the epoch's mean undiscounted episodic cost
-(:mod:`chpo_core.offpolicy`, :mod:`chpo_core.lagrange`: Adam with ``lagrange_lr`` or PID) of
-the greedy envs (``greedy_fraction``, default a quarter of them: the deterministic actor
-that is evaluated), or of every env with ``greedy_fraction 0``.
+(:mod:`chpo_core.algos.offpolicy`, :mod:`chpo_core.lagrange`: Adam with ``lagrange_lr`` or
+PID) of the greedy envs (``greedy_fraction``, default a quarter of them: the deterministic
+actor that is evaluated), or of every env with ``greedy_fraction 0``.
 
 Exploration (:meth:`PADDPGLag.explore`): with probability epsilon the step is uniformly
 random (scores and parameters drawn uniformly in ``[-1, 1]``, so the argmax is a uniformly
@@ -43,77 +43,44 @@ plus Gaussian noise of std sigma on the parameters. Epsilon and sigma decay line
 
 Choices not in the sources: Table 2's hidden sizes for the actor and both critics (the
 critics take ``[s, scores, params]`` as input), observations normalised by running mean
-and std (:mod:`chpo_core.offpolicy`), the actor's output layer initialised small (gain
-0.01: near-zero scores and parameters at the start), targets from the target actor's
+and std (:mod:`chpo_core.algos.offpolicy`), the actor's output layer initialised small
+(gain 0.01: near-zero scores and parameters at the start), targets from the target actor's
 outputs clipped to ``[-1, 1]``.
 """
 
 from __future__ import annotations
 
 import copy
-from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from chpo_core.offpolicy import (
-    HIDDEN_SIZES,
-    HybridAction,
-    ObsNormalizer,
-    OffPolicyAlgorithm,
-    invert_gradients,
-    mix_monte_carlo,
-    mlp,
-    perturb,
-    polyak_update,
-    td_loss,
-)
+from chpo_core.algos.offpolicy import OffPolicyActor, OffPolicyAlgorithm
+from chpo_core.losses import invert_gradients, mix_monte_carlo, td_loss
+from chpo_core.networks import HIDDEN_SIZES, ObsNormalizer, mlp, polyak_update
 from chpo_core.replay import ReplayBatch
 
 
 # -- networks ------------------------------------------------------------------------------------
-class PADDPGActor(nn.Module):
+class PADDPGActor(OffPolicyActor):
     """``s -> (K scores, P parameters)``, unsquashed (inverting gradients bound them)."""
 
     def __init__(self, obs_low: np.ndarray, obs_high: np.ndarray, num_discrete: int,
                  num_params: int, hidden: tuple[int, ...] = HIDDEN_SIZES,
                  explore_epsilon: float = 0.0, explore_sigma: float = 0.0):
-        super().__init__()
-        self.num_discrete, self.num_params = num_discrete, num_params
-        self.obs_low, self.obs_high = np.asarray(obs_low), np.asarray(obs_high)
-        self.hidden = tuple(hidden)
-        self.explore_epsilon, self.explore_sigma = explore_epsilon, explore_sigma
-        self.normalizer = ObsNormalizer(len(obs_low))
+        super().__init__(obs_low, obs_high, num_discrete, num_params, hidden, explore_epsilon,
+                         explore_sigma)
         self.net = mlp(len(obs_low), hidden, num_discrete + num_params, out_gain=0.01)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """``(B, K + P)``: the scores, then the parameters (unclipped)."""
         return self.net(self.normalizer(obs))
 
-    @torch.no_grad()
-    def act(self, obs: np.ndarray, deterministic: bool = True,
-            generator: torch.Generator | None = None) -> HybridAction:
-        """Argmax of the scores, clipped parameters (``deterministic=False``: the training
-        run's final epsilon and sigma, drawn from ``generator``)."""
-        out = self(torch.as_tensor(np.asarray(obs, dtype=np.float32))).clamp(-1.0, 1.0)
-        k, p = out[:, :self.num_discrete].argmax(dim=1), out[:, self.num_discrete:]
-        if not deterministic:
-            k, p = perturb(k, p, self.num_discrete, self.explore_epsilon, self.explore_sigma,
-                           generator)
-        return HybridAction(k.numpy().astype(np.int64), p.numpy().astype(np.float32))
-
-    def architecture(self) -> dict[str, Any]:
-        return {"obs_low": self.obs_low.tolist(), "obs_high": self.obs_high.tolist(),
-                "num_discrete": self.num_discrete, "num_params": self.num_params,
-                "hidden": list(self.hidden), "explore_epsilon": self.explore_epsilon,
-                "explore_sigma": self.explore_sigma}
-
-    @classmethod
-    def from_architecture(cls, arch: dict[str, Any]) -> PADDPGActor:
-        return cls(np.asarray(arch["obs_low"]), np.asarray(arch["obs_high"]),
-                   arch["num_discrete"], arch["num_params"], tuple(arch["hidden"]),
-                   arch["explore_epsilon"], arch["explore_sigma"])
+    def greedy(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Argmax of the scores, clipped parameters."""
+        out = self(obs).clamp(-1.0, 1.0)
+        return out[:, :self.num_discrete].argmax(dim=1), out[:, self.num_discrete:]
 
 
 class Critic(nn.Module):

@@ -16,8 +16,9 @@ The hybrid choices:
   away with the original form and these defaults' predecessors).
 * **The parameter network maximises the sum over k** of ``Q(s, k, x(s))`` (Xiong et al.'s
   loss, MP-DQN's default and DI-engine's), with the Q network's weights held fixed in that
-  step; ``x`` is bounded by inverting gradients (:func:`~chpo_core.offpolicy.invert_gradients`,
-  as MP-DQN's P-DQN does on Platform and Goal), not by a squashing function.
+  step; ``x`` is bounded by inverting gradients
+  (:func:`~chpo_core.losses.invert_gradients`, as MP-DQN's P-DQN does on Platform and Goal),
+  not by a squashing function.
 
 One gradient step (:meth:`PDQNRco.update`):
 
@@ -31,7 +32,7 @@ One gradient step (:meth:`PDQNRco.update`):
    (:meth:`~chpo_core.replay.ReplayBuffer.sample`; stopped at an episode's end).
    ``mc_beta > 0`` (off by default): ``y`` is mixed with the episode's penalised
    Monte-Carlo return, ``beta (G_r - lambda . G_c) + (1 - beta) y``
-   (:func:`~chpo_core.offpolicy.mix_monte_carlo`; MP-DQN's ``PDQNNStepAgent``, beta 0.2),
+   (:func:`~chpo_core.losses.mix_monte_carlo`; MP-DQN's ``PDQNNStepAgent``, beta 0.2),
    where the episode has terminated. ``pdqn_advantage_alpha > 0`` (off by default):
    advantage learning's ``y - alpha (V'(s) - Q'(s, k, x))`` (Bellemare et al. 2016), with
    ``V'(s) = max_k Q'(s, k, x'(s))``.
@@ -52,7 +53,7 @@ Exploration (:meth:`PDQNRco.explore`): with probability epsilon a uniformly rand
 with uniformly random parameters (MP-DQN), otherwise the greedy ``k`` with ``x(s)`` plus
 Gaussian noise (DI-engine's ``noise_sigma``); both annealed linearly over
 ``epsilon_steps`` env steps. Observations are normalised by running mean and std
-(:mod:`chpo_core.offpolicy`); Table 2's hidden sizes for both networks; the parameter
+(:mod:`chpo_core.algos.offpolicy`); Table 2's hidden sizes for both networks; the parameter
 network's output layer starts small (gain 0.01).
 """
 
@@ -66,37 +67,24 @@ import numpy as np
 import torch
 from torch import nn
 
-from chpo_core.offpolicy import (
-    HIDDEN_SIZES,
-    HybridAction,
-    ObsNormalizer,
-    OffPolicyAlgorithm,
-    invert_gradients,
-    mix_monte_carlo,
-    mlp,
-    perturb,
-    polyak_update,
-    td_loss,
-)
+from chpo_core.algos.offpolicy import OffPolicyActor, OffPolicyAlgorithm, actor_arguments
+from chpo_core.losses import invert_gradients, mix_monte_carlo, td_loss
+from chpo_core.networks import HIDDEN_SIZES, mlp, polyak_update
 from chpo_core.replay import ReplayBatch
 
 
 # -- networks ------------------------------------------------------------------------------------
-class PDQNActor(nn.Module):
+class PDQNActor(OffPolicyActor):
     """The parameter network ``x(s)`` and the Q network ``Q(s, ., x)`` (both needed to act)."""
 
     def __init__(self, obs_low: np.ndarray, obs_high: np.ndarray, num_discrete: int,
                  num_params: int, hidden: tuple[int, ...] = HIDDEN_SIZES,
                  explore_epsilon: float = 0.0, explore_sigma: float = 0.0,
                  param_mask: np.ndarray | None = None):
-        super().__init__()
-        self.num_discrete, self.num_params = num_discrete, num_params
-        self.obs_low, self.obs_high = np.asarray(obs_low), np.asarray(obs_high)
-        self.hidden = tuple(hidden)
-        self.explore_epsilon, self.explore_sigma = explore_epsilon, explore_sigma
+        super().__init__(obs_low, obs_high, num_discrete, num_params, hidden, explore_epsilon,
+                         explore_sigma)
         self.param_mask = None if param_mask is None else np.asarray(param_mask, dtype=bool)
         """``(K, P)`` (``pdqn_multipass``): ``Q(s, k, .)`` sees only the parameters ``k`` uses."""
-        self.normalizer = ObsNormalizer(len(obs_low))
         obs_dim = len(obs_low)
         self.param_net = mlp(obs_dim, hidden, num_params, out_gain=0.01)
         self.q_net = mlp(obs_dim + num_params, hidden, num_discrete)
@@ -126,29 +114,15 @@ class PDQNActor(nn.Module):
         x = self.params(obs).clamp(-1.0, 1.0)
         return self.q_values(obs, x).argmax(dim=1), x
 
-    @torch.no_grad()
-    def act(self, obs: np.ndarray, deterministic: bool = True,
-            generator: torch.Generator | None = None) -> HybridAction:
-        k, x = self.greedy(torch.as_tensor(np.asarray(obs, dtype=np.float32)))
-        if not deterministic:
-            k, x = perturb(k, x, self.num_discrete, self.explore_epsilon, self.explore_sigma,
-                           generator)
-        return HybridAction(k.numpy().astype(np.int64), x.numpy().astype(np.float32))
-
     def architecture(self) -> dict[str, Any]:
-        return {"obs_low": self.obs_low.tolist(), "obs_high": self.obs_high.tolist(),
-                "num_discrete": self.num_discrete, "num_params": self.num_params,
-                "hidden": list(self.hidden), "explore_epsilon": self.explore_epsilon,
-                "explore_sigma": self.explore_sigma,
+        return {**super().architecture(),
                 "param_mask": None if self.param_mask is None else self.param_mask.tolist()}
 
     @classmethod
     def from_architecture(cls, arch: dict[str, Any]) -> PDQNActor:
         mask = arch.get("param_mask")
-        return cls(np.asarray(arch["obs_low"]), np.asarray(arch["obs_high"]),
-                   arch["num_discrete"], arch["num_params"], tuple(arch["hidden"]),
-                   arch["explore_epsilon"], arch["explore_sigma"],
-                   None if mask is None else np.asarray(mask, dtype=bool))
+        return cls(**actor_arguments(arch),
+                   param_mask=None if mask is None else np.asarray(mask, dtype=bool))
 
 
 # -- losses (pure) ---------------------------------------------------------------------------------

@@ -1,25 +1,23 @@
-"""What the off-policy baselines (PADDPG-Lag, PDQN-Rco) share.
+"""The off-policy family's base: the epoch loop PADDPG-Lag and PDQN-Rco share.
 
-* :func:`mlp`: the networks' building block (ReLU MLPs with Table 2's hidden sizes); every
-  network normalises observations with :class:`chpo_core.networks.ObsNormalizer` (running
-  mean and std, as CHPO), frozen within an epoch and updated at its end from the epoch's
-  observations (:meth:`OffPolicyAlgorithm.update_normalizers`). The task's observation
-  bounds are no substitute: Moving's speed bound is 100.5 where the speeds that matter are
-  0 to 0.5, so a bounds-scaled speed hardly varies (measured: neither method learned with it);
-* :func:`invert_gradients`: Hausknecht & Stone's (2016) inverting gradients for bounded
-  outputs;
-* :func:`linear_schedule`, :func:`polyak_update`, :func:`td_loss` (MSE or Huber);
-* :func:`mix_monte_carlo`: the critics' mixed target ``beta G + (1 - beta) y_TD``
-  (Hausknecht & Stone's mixing of the on-policy Monte-Carlo return ``G`` into the
-  off-policy target; MP-DQN's n-step P-DQN and PA-DDPG agents), with ``G`` from the replay
-  buffer (:meth:`chpo_core.replay.ReplayBuffer.finish_episodes`, filled when an episode
-  terminates; rows without it take the TD target alone);
-* :class:`OffPolicyHyper`: the per-algorithm settings (replay size and batch, update rate,
-  learning rates, tau, exploration decay, n-step, Monte-Carlo mixing, greedy envs) of
-  :data:`chpo_core.config.OFFPOLICY_DEFAULTS` where the config leaves them ``None``;
-* :class:`OffPolicyAlgorithm`: the epoch loop around an algorithm's ``explore`` and
-  ``update`` (vectorised env, replay buffer, update schedule, the once-per-epoch Lagrange
-  multiplier update, the ``progress.csv`` row, resumable checkpoints).
+:class:`OffPolicyAlgorithm` runs the epoch around an algorithm's hooks (``build``,
+``explore``, ``update``, ``networks``, ``optimizers``, ``loss_keys``): the vectorised env, the
+replay buffer, the update schedule, the once-per-epoch Lagrange multiplier update, the
+``progress.csv`` row and resumable checkpoints. :class:`OffPolicyHyper` holds the
+per-algorithm settings (replay size and batch, update rate, learning rates, tau, exploration
+decay, n-step, Monte-Carlo mixing, greedy envs) of :data:`chpo_core.config.OFFPOLICY_DEFAULTS`
+where the config leaves them ``None``; :func:`linear_schedule` anneals the exploration;
+:class:`OffPolicyActor` (with :class:`HybridAction` and :func:`perturb`) is what the two
+actors share. The networks' building blocks (:func:`~chpo_core.networks.mlp`,
+:func:`~chpo_core.networks.polyak_update`) live in :mod:`chpo_core.networks`, the pure loss
+helpers (:func:`~chpo_core.losses.td_loss`, :func:`~chpo_core.losses.mix_monte_carlo`,
+:func:`~chpo_core.losses.invert_gradients`) in :mod:`chpo_core.losses`.
+
+Every network normalises observations with :class:`chpo_core.networks.ObsNormalizer`
+(running mean and std, as CHPO), frozen within an epoch and updated at its end from the
+epoch's observations (:meth:`OffPolicyAlgorithm.update_normalizers`). The task's observation
+bounds are no substitute: Moving's speed bound is 100.5 where the speeds that matter are 0 to
+0.5, so a bounds-scaled speed hardly varies (measured: neither method learned with it).
 
 One epoch (:meth:`OffPolicyAlgorithm.train_epoch`) is ``rollout_steps`` steps of the
 ``num_envs`` envs (``steps_per_epoch`` env steps). At every step the behaviour policy acts
@@ -43,27 +41,23 @@ from __future__ import annotations
 
 import math
 import time
-from collections import deque
-from collections.abc import Sequence
-from itertools import pairwise
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Self
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 
+from chpo_core.algos.base import start_run
+from chpo_core.algos.episodes import EpisodeTally, RecentEpisodes, episode_columns, switch_columns
 from chpo_core.checkpoint import env_state_dict, load_env_state
 from chpo_core.config import OFFPOLICY_DEFAULTS, TrainConfig
 from chpo_core.constraint import EpisodicCostEstimator, cost_columns
-from chpo_core.lagrange import make_multiplier
+from chpo_core.lagrange import make_multiplier, multiplier_columns
 from chpo_core.networks import HIDDEN_SIZES, ObsNormalizer
 from chpo_core.replay import ReplayBatch, ReplayBuffer
-from chpo_core.tasks import HybridTask, HybridVectorEnv, make_task
 
-__all__ = ["HIDDEN_SIZES", "HybridAction", "ObsNormalizer", "OffPolicyAlgorithm",
-           "OffPolicyHyper", "invert_gradients", "linear_schedule", "mix_monte_carlo", "mlp",
-           "perturb", "polyak_update", "td_loss"]
+__all__ = ["HybridAction", "OffPolicyActor", "OffPolicyAlgorithm", "OffPolicyHyper",
+           "actor_arguments", "linear_schedule", "perturb"]
 
 
 class HybridAction(NamedTuple):
@@ -73,37 +67,6 @@ class HybridAction(NamedTuple):
     """``(N,)`` int64 discrete actions."""
     p: np.ndarray
     """``(N, P)`` float32 parameters in ``[-1, 1]``."""
-
-
-# -- networks ------------------------------------------------------------------------------------
-def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, out_gain: float = 1.0) -> nn.Sequential:
-    """``in_dim -> hidden... -> out_dim`` ReLU MLP; orthogonal init (gain sqrt 2, output
-    layer ``out_gain``), zero biases (as :class:`chpo_core.networks.EnsembleMLP`)."""
-    layers: list[nn.Module] = []
-    sizes = [in_dim, *hidden]
-    for fan_in, fan_out in pairwise(sizes):
-        layers += [nn.Linear(fan_in, fan_out), nn.ReLU()]
-    layers.append(nn.Linear(sizes[-1], out_dim))
-    for i, layer in enumerate(m for m in layers if isinstance(m, nn.Linear)):
-        last = i == len(hidden)
-        nn.init.orthogonal_(layer.weight, gain=out_gain if last else math.sqrt(2.0))
-        nn.init.zeros_(layer.bias)
-    return nn.Sequential(*layers)
-
-
-# -- pure helpers --------------------------------------------------------------------------------
-def invert_gradients(grad: torch.Tensor, value: torch.Tensor, low: float = -1.0,
-                     high: float = 1.0) -> torch.Tensor:
-    """Hausknecht & Stone's inverting gradients for an output bounded to ``[low, high]``.
-
-    ``grad`` is the *ascent* direction ``dJ/dp`` of the objective at the output ``value``.
-    A component that would increase ``p`` (``grad > 0``) is scaled by
-    ``(high - p) / (high - low)``, one that would decrease it by ``(p - low) / (high - low)``:
-    the step shrinks as ``p`` nears the bound it moves toward, and flips sign once ``p`` is
-    beyond it (the factor is negative there), pushing ``p`` back into range.
-    """
-    span = high - low
-    return torch.where(grad > 0, grad * (high - value) / span, grad * (value - low) / span)
 
 
 def perturb(k: torch.Tensor, p: torch.Tensor, num_discrete: int, epsilon: float, sigma: float,
@@ -117,20 +80,54 @@ def perturb(k: torch.Tensor, p: torch.Tensor, num_discrete: int, epsilon: float,
     return k, p
 
 
-def td_loss(q: torch.Tensor, target: torch.Tensor, huber: bool = False) -> torch.Tensor:
-    """The critics' regression loss: MSE, or Huber (smooth-L1, delta 1) if ``huber``."""
-    return F.smooth_l1_loss(q, target) if huber else F.mse_loss(q, target)
+class OffPolicyActor(nn.Module):
+    """What both off-policy actors share: the task's observation bounds and action sizes,
+    their hidden sizes, the exploration of stochastic evaluation (the training run's final
+    epsilon and sigma), the observation normaliser, :meth:`act` around the method's
+    :meth:`greedy` action, and the checkpoint's ``architecture`` entry."""
+
+    def __init__(self, obs_low: np.ndarray, obs_high: np.ndarray, num_discrete: int,
+                 num_params: int, hidden: tuple[int, ...] = HIDDEN_SIZES,
+                 explore_epsilon: float = 0.0, explore_sigma: float = 0.0):
+        super().__init__()
+        self.num_discrete, self.num_params = num_discrete, num_params
+        self.obs_low, self.obs_high = np.asarray(obs_low), np.asarray(obs_high)
+        self.hidden = tuple(hidden)
+        self.explore_epsilon, self.explore_sigma = explore_epsilon, explore_sigma
+        self.normalizer = ObsNormalizer(len(obs_low))
+
+    def greedy(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The deterministic action ``(k (B,), p (B, P) in [-1, 1])`` of ``obs``."""
+        raise NotImplementedError
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = True,
+            generator: torch.Generator | None = None) -> HybridAction:
+        """:meth:`greedy` (``deterministic=False``: :func:`perturb`-ed with the training
+        run's final epsilon and sigma, drawn from ``generator``)."""
+        k, p = self.greedy(torch.as_tensor(np.asarray(obs, dtype=np.float32)))
+        if not deterministic:
+            k, p = perturb(k, p, self.num_discrete, self.explore_epsilon, self.explore_sigma,
+                           generator)
+        return HybridAction(k.numpy().astype(np.int64), p.numpy().astype(np.float32))
+
+    def architecture(self) -> dict[str, Any]:
+        return {"obs_low": self.obs_low.tolist(), "obs_high": self.obs_high.tolist(),
+                "num_discrete": self.num_discrete, "num_params": self.num_params,
+                "hidden": list(self.hidden), "explore_epsilon": self.explore_epsilon,
+                "explore_sigma": self.explore_sigma}
+
+    @classmethod
+    def from_architecture(cls, arch: dict[str, Any]) -> Self:
+        return cls(**actor_arguments(arch))
 
 
-def mix_monte_carlo(td_target: torch.Tensor, mc_return: torch.Tensor, beta: float
-                    ) -> torch.Tensor:
-    """``beta G + (1 - beta) y_TD`` where the Monte-Carlo return ``G`` is known (finite),
-    ``y_TD`` elsewhere (an episode still running or truncated); ``beta = 0``: ``y_TD``."""
-    if beta == 0.0:
-        return td_target
-    known = torch.isfinite(mc_return)
-    mixed = (1.0 - beta) * td_target + beta * torch.where(known, mc_return, 0.0)
-    return torch.where(known, mixed, td_target)
+def actor_arguments(arch: dict[str, Any]) -> dict[str, Any]:
+    """:class:`OffPolicyActor`'s constructor arguments from its ``architecture()``."""
+    return {"obs_low": np.asarray(arch["obs_low"]), "obs_high": np.asarray(arch["obs_high"]),
+            "num_discrete": arch["num_discrete"], "num_params": arch["num_params"],
+            "hidden": tuple(arch["hidden"]), "explore_epsilon": arch["explore_epsilon"],
+            "explore_sigma": arch["explore_sigma"]}
 
 
 def linear_schedule(start: float, end: float, steps: int, t: int) -> float:
@@ -138,15 +135,6 @@ def linear_schedule(start: float, end: float, steps: int, t: int) -> float:
     if steps <= 0 or t >= steps:
         return end
     return start + (end - start) * t / steps
-
-
-@torch.no_grad()
-def polyak_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """``theta' <- tau theta + (1 - tau) theta'`` for every parameter (buffers copied)."""
-    for p_target, p_source in zip(target.parameters(), source.parameters(), strict=True):
-        p_target.mul_(1.0 - tau).add_(p_source, alpha=tau)
-    for b_target, b_source in zip(target.buffers(), source.buffers(), strict=True):
-        b_target.copy_(b_source)
 
 
 # -- the epoch loop ------------------------------------------------------------------------------
@@ -178,30 +166,18 @@ class OffPolicyHyper(NamedTuple):
 
 
 class OffPolicyAlgorithm:
-    """Shared epoch loop; a subclass builds its networks and defines :meth:`explore`,
-    :meth:`update`, :meth:`networks` and :meth:`optimizers` (see the module docstring)."""
+    """The off-policy epoch loop; a method (PADDPG-Lag, PDQN-Rco) builds its networks and
+    defines :meth:`explore`, :meth:`update`, :meth:`loss_keys`, :meth:`networks` and
+    :meth:`optimizers` (see the module docstring)."""
 
     action_dim: int
     """Width of the continuous action vector the replay buffer stores."""
 
     def __init__(self, config: TrainConfig):
-        # Imported here: chpo_core.algos imports the algorithms, which import this module.
-        from chpo_core.algos.chpo import TRAIN_SEED_STRIDE
-
         self.config = cfg = config.resolved()
-        assert cfg.num_envs is not None and cfg.rollout_steps is not None  # resolved
         self.hyper = OffPolicyHyper.from_config(cfg)
-        torch.set_num_threads(cfg.torch_threads)
-        torch.manual_seed(cfg.seed)
-        self.task: HybridTask[Any] = make_task(cfg.task, **cfg.task_kwargs())
+        self.task, self.cost_limits, self.env, self.obs = start_run(cfg)
         spec = self.task.spec
-        if len(cfg.cost_limits) != spec.num_costs:
-            raise ValueError(f"cost_limits must have one entry per cost signal {spec.cost_names}, "
-                             f"got {list(cfg.cost_limits)}")
-        self.cost_limits = np.asarray(cfg.cost_limits)
-        self.env = HybridVectorEnv(self.task, num_envs=cfg.num_envs)
-        self.obs, _ = self.env.reset(
-            seed=[TRAIN_SEED_STRIDE * cfg.seed + i for i in range(cfg.num_envs)])
         self.explore_rng = np.random.default_rng([cfg.seed, 1])
         self.replay_rng = np.random.default_rng([cfg.seed, 2])
         self.cost_estimator = EpisodicCostEstimator(spec.num_costs, cfg.cost_min_episodes,
@@ -211,7 +187,7 @@ class OffPolicyAlgorithm:
         self.epoch = 0
         self.updates = 0
         self.update_credit = 0.0
-        self.recent_returns: deque[float] = deque(maxlen=100)
+        self.recent = RecentEpisodes(with_costs=False)
         self.build()  # networks and optimisers (subclass)
         self.replay = ReplayBuffer(self.hyper.replay_size, spec.obs_dim, self.action_dim,
                                    spec.num_costs)
@@ -234,6 +210,10 @@ class OffPolicyAlgorithm:
         """One gradient step of every network on ``batch``; returns the losses."""
         raise NotImplementedError
 
+    def loss_keys(self) -> tuple[str, ...]:
+        """The ``losses/*`` columns (fixed, so rows before ``learning_starts`` have them)."""
+        raise NotImplementedError
+
     def networks(self) -> dict[str, nn.Module]:
         """Every module whose weights the checkpoint holds (online and target)."""
         raise NotImplementedError
@@ -250,14 +230,11 @@ class OffPolicyAlgorithm:
     def noise_sigma(self) -> float:
         cfg = self.config
         return linear_schedule(cfg.noise_sigma_start, cfg.noise_sigma_end,
-                               self.hyper.epsilon_steps,
-                               self.global_step)
+                               self.hyper.epsilon_steps, self.global_step)
 
     # -- one epoch ---------------------------------------------------------------------------------
     def train_epoch(self) -> dict[str, Any]:
         """Collect ``steps_per_epoch`` env steps, learning as they come; update lambda once."""
-        from chpo_core.algos.chpo import EpisodeTally
-
         cfg = self.config
         assert cfg.num_envs is not None and cfg.rollout_steps is not None  # resolved
         started = time.perf_counter()
@@ -271,37 +248,11 @@ class OffPolicyAlgorithm:
         count = 0
         for _ in range(cfg.rollout_steps):
             seen.append(self.obs)
-            epsilon = np.full(cfg.num_envs, self.epsilon())
-            sigma = np.full(cfg.num_envs, self.noise_sigma())
-            epsilon[:num_greedy] = sigma[:num_greedy] = 0.0  # the greedy envs
-            k, p, action = self.explore(self.obs, epsilon, sigma)
-            step = self.env.step(k, p)
-            info = step.info
-            ended = np.flatnonzero(info["done"])
-            if ended.size:
-                episodes.add(info["episode_return"][ended], info["episode_cost"][ended],
-                             info["episode_length"][ended], info["success"][ended])
-                greedy = ended[ended < num_greedy]
-                greedy_episodes.add(info["episode_return"][greedy], info["episode_cost"][greedy],
-                                    info["episode_length"][greedy], info["success"][greedy])
-            self.replay.add(self.obs, k, action, step.reward, step.cost, info["final_obs"],
-                            step.terminated, info["done"])
-            finished = np.flatnonzero(step.terminated)
-            if finished.size and self.hyper.mc_beta > 0:
-                self.replay.finish_episodes(finished, info["episode_length"][finished],
-                                            cfg.gamma)
-            self.obs = step.obs
-            self.global_step += cfg.num_envs
+            self.collect_step(num_greedy, episodes, greedy_episodes)
             if self.global_step < cfg.learning_starts:
                 continue
-            self.update_credit += cfg.num_envs * self.hyper.updates_per_step
             t0 = time.perf_counter()
-            while self.update_credit >= 1.0:
-                self.update_credit -= 1.0
-                batch = self.replay.sample(self.hyper.replay_batch_size, self.replay_rng,
-                                           self.hyper.n_step, cfg.gamma)
-                losses = self.update(batch)
-                self.updates += 1
+            for losses in self.learn_step():
                 for key, value in losses.items():
                     sums[key] = sums.get(key, 0.0) + value
                 count += 1
@@ -312,41 +263,73 @@ class OffPolicyAlgorithm:
         constrained = greedy_episodes if num_greedy else episodes
         if constrained.costs:
             self.cost_estimator.add(np.asarray(constrained.costs))
-        self.recent_returns.extend(episodes.returns)
+        self.recent.add(episodes)
         self.update_normalizers(np.concatenate(seen))
         estimate = self.cost_estimator.estimate()
         self.multiplier.update(estimate.mean_cost, self.cost_limits)  # used from next epoch
         self.epoch += 1
-        stats = episodes.stats(len(self.cost_limits))
+        num_costs = len(self.cost_limits)
+        stats = episodes.stats(num_costs)
         row: dict[str, Any] = {
-            "epoch": self.epoch,
-            "global_step": self.global_step,
-            "charts/episodes": stats["episodes"],
-            "charts/episodic_return": stats["episodic_return"],
-            "charts/episodic_length": stats["episodic_length"],
-            "charts/success_rate": stats["success_rate"],
+            **episode_columns(self.epoch, self.global_step, stats),
             **{f"charts/greedy_{key}": (float(value[0]) if key == "episodic_cost" else value)
-               for key, value in greedy_episodes.stats(len(self.cost_limits)).items()},
+               for key, value in greedy_episodes.stats(num_costs).items()},
             "charts/epsilon": self.epsilon(),
             "charts/noise_sigma": self.noise_sigma(),
             "charts/updates": self.updates,
-            "switch/branch": "lagrangian",
-            "switch/cost_index": -1,
-            "switch/estimate_episodes": estimate.episodes,
-            "switch/estimate_source": estimate.source,
-            "switch/ca_ratio": float("nan"),
+            **switch_columns("lagrangian", -1, estimate, float("nan")),
         }
         row.update(cost_columns(self.task.spec.cost_names, stats["episodic_cost"], estimate,
                                 self.cost_limits))
-        lam = self.multiplier.value
-        for i, name in enumerate(self.task.spec.cost_names):
-            row["lagrange/multiplier" + ("" if i == 0 else f"_{name}")] = float(lam[i])
+        row.update(multiplier_columns(self.task.spec.cost_names, self.multiplier.value))
         for key in self.loss_keys():
             row[key] = sums[key] / count if count else float("nan")
         elapsed = time.perf_counter() - started
         row["time/rollout_s"] = elapsed - update_seconds
         row["time/update_s"] = update_seconds
         return row
+
+    def collect_step(self, num_greedy: int, episodes: EpisodeTally,
+                     greedy_episodes: EpisodeTally) -> None:
+        """One step of every env with the behaviour policy (the first ``num_greedy`` envs
+        greedy), its transitions into the replay buffer, its ended episodes tallied."""
+        cfg = self.config
+        assert cfg.num_envs is not None  # resolved
+        epsilon = np.full(cfg.num_envs, self.epsilon())
+        sigma = np.full(cfg.num_envs, self.noise_sigma())
+        epsilon[:num_greedy] = sigma[:num_greedy] = 0.0  # the greedy envs
+        k, p, action = self.explore(self.obs, epsilon, sigma)
+        step = self.env.step(k, p)
+        info = step.info
+        ended = np.flatnonzero(info["done"])
+        if ended.size:
+            episodes.add(info["episode_return"][ended], info["episode_cost"][ended],
+                         info["episode_length"][ended], info["success"][ended])
+            greedy = ended[ended < num_greedy]
+            greedy_episodes.add(info["episode_return"][greedy], info["episode_cost"][greedy],
+                                info["episode_length"][greedy], info["success"][greedy])
+        self.replay.add(self.obs, k, action, step.reward, step.cost, info["final_obs"],
+                        step.terminated, info["done"])
+        finished = np.flatnonzero(step.terminated)
+        if finished.size and self.hyper.mc_beta > 0:
+            self.replay.finish_episodes(finished, info["episode_length"][finished], cfg.gamma)
+        self.obs = step.obs
+        self.global_step += cfg.num_envs
+
+    def learn_step(self) -> list[dict[str, float]]:
+        """The gradient steps one step of the envs earns (``updates_per_step`` per env step,
+        the fraction carried over), each on a fresh replay minibatch; returns their losses."""
+        cfg = self.config
+        assert cfg.num_envs is not None  # resolved
+        self.update_credit += cfg.num_envs * self.hyper.updates_per_step
+        steps = []
+        while self.update_credit >= 1.0:
+            self.update_credit -= 1.0
+            batch = self.replay.sample(self.hyper.replay_batch_size, self.replay_rng,
+                                       self.hyper.n_step, cfg.gamma)
+            steps.append(self.update(batch))
+            self.updates += 1
+        return steps
 
     def num_greedy_envs(self) -> int:
         """``floor(greedy_fraction * num_envs)`` (robust to the product's rounding)."""
@@ -360,10 +343,6 @@ class OffPolicyAlgorithm:
             for module in net.modules():
                 if isinstance(module, ObsNormalizer):
                     module.update(obs)
-
-    def loss_keys(self) -> tuple[str, ...]:
-        """The ``losses/*`` columns (fixed, so rows before ``learning_starts`` have them)."""
-        raise NotImplementedError
 
     # -- checkpoints -------------------------------------------------------------------------------
     actor_class: Any = None
@@ -401,7 +380,7 @@ class OffPolicyAlgorithm:
                     "torch": torch.get_rng_state()},
             "multiplier": self.multiplier.state_dict(),
             "cost_estimator": self.cost_estimator.state_dict(),
-            "recent": {"returns": list(self.recent_returns)},
+            "recent": self.recent.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -421,5 +400,4 @@ class OffPolicyAlgorithm:
         torch.set_rng_state(state["rng"]["torch"])
         self.multiplier.load_state_dict(state["multiplier"])
         self.cost_estimator.load_state_dict(state["cost_estimator"])
-        self.recent_returns.clear()
-        self.recent_returns.extend(state["recent"]["returns"])
+        self.recent.load_state_dict(state["recent"])
