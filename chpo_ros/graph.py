@@ -304,7 +304,7 @@ def training_graph(task: str = "moving", *, num_envs: int = 1, seed: int = 0,
     the learner is done; the bag goes to ``out_dir/bag``. The result is a mapping for
     :func:`load_graph` (or ``yaml.safe_dump`` it for ``chpo-launch``).
     """
-    from chpo_core.algos.chpo import TRAIN_SEED_STRIDE
+    from chpo_core.algos.episodes import TRAIN_SEED_STRIDE
 
     train = {"task": task, "seed": seed, **(train or {})}
     sim_params = {**_sim_task_params(train), "seed": TRAIN_SEED_STRIDE * train["seed"],

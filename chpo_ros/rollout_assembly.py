@@ -49,7 +49,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from chpo_core.algos.chpo import EpisodeTally
+from chpo_core.algos.episodes import EpisodeTally
 from chpo_ros.conversions import SOURCE_POLICY, TransitionData
 from chpo_ros.validation import (
     ID_WINDOW,

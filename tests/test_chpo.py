@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from chpo_core.algos import make_algorithm
 from chpo_core.algos.chpo import CHPO
 from chpo_core.config import TASK_DEFAULTS, TrainConfig
 from chpo_core.constraint import Branch
@@ -202,7 +203,7 @@ def test_cost_step_reward_weight_mixes_reward_into_cost_updates_only():
 
 # ---------------------------------------------------------------------------------- HPO vs CHPO
 def run_rows(cfg: TrainConfig, epochs: int) -> list[dict]:
-    algo = CHPO(cfg)
+    algo = make_algorithm(cfg)  # CHPO or HPO, as cfg.algo names
     return [algo.train_epoch() for _ in range(epochs)]
 
 

@@ -1,10 +1,19 @@
-"""Algorithms behind one interface (:mod:`chpo_core.algos.base`).
+"""Algorithms behind one interface (:mod:`chpo_core.algos.base`), in two families.
 
-* ``chpo`` and ``hpo``: :class:`~chpo_core.algos.chpo.CHPO` (HPO is CHPO with the constraint
-  module removed);
-* ``hppo-lag``: :class:`~chpo_core.algos.hppo_lag.HPPOLag`;
-* ``paddpg-lag``: :class:`~chpo_core.algos.paddpg_lag.PADDPGLag` (off-policy);
-* ``pdqn-rco``: :class:`~chpo_core.algos.pdqn_rco.PDQNRco` (off-policy).
+On-policy, :class:`~chpo_core.algos.onpolicy.OnPolicyAlgorithm` plus each method's hooks:
+
+* ``chpo``: :class:`~chpo_core.algos.chpo.CHPO` (the switch of Eqs. 12 and 13);
+* ``hpo``: :class:`~chpo_core.algos.hpo.HPO` (CHPO with the constraint module removed);
+* ``hppo-lag``: :class:`~chpo_core.algos.hppo_lag.HPPOLag` (a Lagrange multiplier).
+
+Off-policy, :class:`~chpo_core.algos.offpolicy.OffPolicyAlgorithm` plus each method's
+networks and update:
+
+* ``paddpg-lag``: :class:`~chpo_core.algos.paddpg_lag.PADDPGLag`;
+* ``pdqn-rco``: :class:`~chpo_core.algos.pdqn_rco.PDQNRco`.
+
+What both families share of the episodes (seeds, tallies, the common ``progress.csv``
+columns) is in :mod:`chpo_core.algos.episodes`.
 """
 
 from __future__ import annotations
@@ -13,12 +22,15 @@ from typing import Any
 
 from chpo_core.algos.base import Actor, Algorithm
 from chpo_core.algos.chpo import CHPO
+from chpo_core.algos.hpo import HPO
 from chpo_core.algos.hppo_lag import HPPOLag
+from chpo_core.algos.offpolicy import OffPolicyAlgorithm
+from chpo_core.algos.onpolicy import OnPolicyAlgorithm
 from chpo_core.algos.paddpg_lag import PADDPGLag
 from chpo_core.algos.pdqn_rco import PDQNRco
 from chpo_core.config import ALGOS, TrainConfig
 
-ALGORITHMS: dict[str, Any] = {"chpo": CHPO, "hpo": CHPO, "hppo-lag": HPPOLag,
+ALGORITHMS: dict[str, Any] = {"chpo": CHPO, "hpo": HPO, "hppo-lag": HPPOLag,
                               "paddpg-lag": PADDPGLag, "pdqn-rco": PDQNRco}
 """``--algo`` name -> class (built with a config; ``actor_from_state`` rebuilds its actor)."""
 
@@ -38,5 +50,5 @@ def load_actor(state: dict[str, Any]) -> Actor:
     return ALGORITHMS[algo].actor_from_state(state)
 
 
-__all__ = ["ALGORITHMS", "CHPO", "Actor", "Algorithm", "HPPOLag", "PADDPGLag", "PDQNRco",
-           "load_actor", "make_algorithm"]
+__all__ = ["ALGORITHMS", "CHPO", "HPO", "Actor", "Algorithm", "HPPOLag", "OffPolicyAlgorithm",
+           "OnPolicyAlgorithm", "PADDPGLag", "PDQNRco", "load_actor", "make_algorithm"]

@@ -1,11 +1,11 @@
 """HPPO-Lag: hybrid PPO with a Lagrange multiplier on the episodic cost (a baseline).
 
-Everything CHPO does (:mod:`chpo_core.algos.chpo`: the rollout, the advantages of the reward
-and of every cost with the same estimator, both critics regressed every epoch, HPPO's two
-clipped surrogates) except the switch: every epoch first updates the multipliers
-``lambda_i >= 0`` from the epoch's mean undiscounted episodic cost (the estimate CHPO's
-switch uses, :mod:`chpo_core.constraint`; :mod:`chpo_core.lagrange`, plain Adam ascent or
-PID), then maximises both surrogates with the penalised advantage
+The on-policy loop (:mod:`chpo_core.algos.onpolicy`: the rollout, the advantages of the
+reward and of every cost with the same estimator, both critics regressed every epoch, HPPO's
+two clipped surrogates) with a multiplier instead of CHPO's switch: every epoch first updates
+the multipliers ``lambda_i >= 0`` from the epoch's mean undiscounted episodic cost (the
+estimate CHPO's switch uses, :mod:`chpo_core.constraint`; :mod:`chpo_core.lagrange`, plain
+Adam ascent or PID), then maximises both surrogates with the penalised advantage
 
     A = (A_r - sum_i lambda_i A_ci) / (1 + sum_i lambda_i)
 
@@ -21,17 +21,17 @@ from typing import Any
 import numpy as np
 import torch
 
-from chpo_core.algos.chpo import CHPO
+from chpo_core.algos.onpolicy import OnPolicyAlgorithm
 from chpo_core.buffers import RolloutBatch
 from chpo_core.config import TrainConfig
 from chpo_core.constraint import Branch
-from chpo_core.lagrange import make_multiplier
+from chpo_core.lagrange import make_multiplier, multiplier_columns
 
 LAGRANGIAN = Branch(False, -1)
 """Every HPPO-Lag update optimises the penalised objective (logged as ``lagrangian``)."""
 
 
-class HPPOLag(CHPO):
+class HPPOLag(OnPolicyAlgorithm):
     """Hybrid PPO-Lagrangian; see the module docstring."""
 
     def __init__(self, config: TrainConfig):
@@ -55,11 +55,7 @@ class HPPOLag(CHPO):
         return torch.as_tensor(penalised, dtype=torch.float32)
 
     def extra_columns(self) -> dict[str, Any]:
-        lam = self.multiplier.value
-        columns: dict[str, Any] = {"lagrange/multiplier": float(lam[0])}
-        for i, name in enumerate(self.task.spec.cost_names[1:], start=1):
-            columns[f"lagrange/multiplier_{name}"] = float(lam[i])
-        return columns
+        return multiplier_columns(self.task.spec.cost_names, self.multiplier.value)
 
     def state_dict(self) -> dict[str, Any]:
         state = super().state_dict()
@@ -69,3 +65,6 @@ class HPPOLag(CHPO):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         super().load_state_dict(state)
         self.multiplier.load_state_dict(state["multiplier"])
+
+
+__all__ = ["LAGRANGIAN", "HPPOLag"]
