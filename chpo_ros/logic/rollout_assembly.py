@@ -49,7 +49,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
-from chpo_core.algos.chpo import EpisodeTally
+from chpo_core.algos.episodes import EpisodeTally
 from chpo_ros.logic.validation import (
     ID_WINDOW,
     MAX_PARKED,
