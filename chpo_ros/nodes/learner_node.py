@@ -62,7 +62,8 @@ from chpo_msgs.msg import Observation, PolicyUpdate, Transition
 from chpo_msgs.msg import TaskSpec as TaskSpecMsg
 from rcl_interfaces.msg import SetParametersResult
 
-from chpo_core.algos.chpo import CHPO
+from chpo_core.algos import ALGORITHMS
+from chpo_core.algos.onpolicy import OnPolicyAlgorithm
 from chpo_core.checkpoint import load_checkpoint, save_checkpoint, sha256_of
 from chpo_core.config import TrainConfig
 from chpo_core.policy import PolicyOutput
@@ -144,7 +145,7 @@ class LearnerConfig:
                 raise ValueError(f"parameter env_namespaces entries must be absolute, got {ns!r}")
 
 
-def run_epoch(algo: CHPO, rollout: Rollout, rollout_seconds: float = float("nan")
+def run_epoch(algo: OnPolicyAlgorithm, rollout: Rollout, rollout_seconds: float = float("nan")
               ) -> tuple[dict[str, Any], dict[str, Any]]:
     """One headless epoch (``CHPO.train_epoch``) on an assembled rollout; returns the
     ``progress.csv`` row and the episode statistics."""
@@ -160,7 +161,7 @@ def run_epoch(algo: CHPO, rollout: Rollout, rollout_seconds: float = float("nan"
     return algo.learn(batch, stats, rollout_seconds), stats
 
 
-def guarded_epoch(algo: CHPO, rollout: Rollout, rollout_seconds: float = float("nan")
+def guarded_epoch(algo: OnPolicyAlgorithm, rollout: Rollout, rollout_seconds: float = float("nan")
                   ) -> tuple[dict[str, Any], dict[str, Any], str | None]:
     """:func:`run_epoch`, but an update that leaves a NaN / inf in the network is undone:
     the weights and the optimizer go back to before it (the counters, the epoch included,
@@ -204,7 +205,7 @@ def resumed_config(state: dict[str, Any], num_envs: int, total_steps: int = -1
                          ) from None
 
 
-def load_resumed(algo: CHPO, state: dict[str, Any], path: str = "") -> None:
+def load_resumed(algo: OnPolicyAlgorithm, state: dict[str, Any], path: str = "") -> None:
     """Load a checkpoint's learner state into ``algo`` (everything but the env state, which
     the sims own; the checkpoint may come from a run with another number of envs)."""
     if state.get("architecture") != algo.model.architecture():
@@ -217,6 +218,16 @@ def load_resumed(algo: CHPO, state: dict[str, Any], path: str = "") -> None:
         raise ValueError(f"parameter resume: {path!r} does not load into this config's "
                          f"learner: {type(err).__name__}: {' '.join(str(err).split())[:300]}"
                          ) from None
+
+
+def on_policy_algorithm(config: TrainConfig) -> OnPolicyAlgorithm:
+    """The algorithm ``config.algo`` names, which must be on-policy: the learner trains from
+    the rollouts the policy node collects (``ValueError`` naming the parameter otherwise)."""
+    cls = ALGORITHMS[config.algo]
+    if not issubclass(cls, OnPolicyAlgorithm):
+        raise ValueError(f"parameter algo: the learner trains the on-policy algorithms "
+                         f"(chpo, hpo, hppo-lag), got {config.algo!r}")
+    return cls(config)
 
 
 class LearnerNode(ChpoNode):
@@ -233,7 +244,7 @@ class LearnerNode(ChpoNode):
             self.train_cfg = resumed_config(resume_state, len(namespaces), params.total_steps)
         else:
             self.train_cfg = train_config(params, len(namespaces), cfg.config_json)
-        self.algo = CHPO(self.train_cfg)
+        self.algo = on_policy_algorithm(self.train_cfg)
         if resume_state is not None:
             load_resumed(self.algo, resume_state, cfg.resume)
         self._pending_cfg: TrainConfig | None = None
