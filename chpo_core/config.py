@@ -117,7 +117,6 @@ ALGO_TASK_DEFAULTS: dict[tuple[str, str], dict[str, Any]] = {
 baselines' budgets); only fields left ``None`` in the config are filled."""
 
 
-
 # -- declaring a field's constraints -----------------------------------------------------------
 @dataclass(frozen=True)
 class Constraints:
