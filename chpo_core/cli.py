@@ -8,56 +8,52 @@
     chpo sweep benchmarks/table1.yaml --out runs/table1 [--workers 2] [--backend ray]
 
 Every field of :class:`chpo_core.config.TrainConfig` is a ``chpo train`` flag, its help
-text being the field's docstring. Bad input ends with one line naming the flag, field or
-file: exit code 2 for arguments (a bad value, ``--out`` on a folder that holds a run), 1 for
-a damaged or foreign file (:class:`chpo_core.checkpoint.CheckpointError`,
-:class:`chpo_core.training.ProgressError`).
+text being the field's docstring and its allowed values; ``chpo train --help`` groups them
+by family (:data:`chpo_core.config.FAMILIES`: which algorithms read them). Bad input ends
+with one line naming the flag, field or file: exit code 2 for arguments (a bad value,
+``--out`` on a folder that holds a run), 1 for a damaged or foreign file
+(:class:`chpo_core.checkpoint.CheckpointError`, :class:`chpo_core.training.ProgressError`).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
-import types
 import typing
 from pathlib import Path
 from typing import Any
 
-from chpo_core.config import TrainConfig, field_docs
+from chpo_core.config import FAMILIES, TrainConfig, config_fields
 
 FLAG_ALIASES = {"cost_limits": ["--cost-limit"]}
+CONFIG_FIELDS = tuple(f for f in config_fields() if f.name != "extra")
+"""The ``chpo train`` flags: every TrainConfig field but ``extra`` (free-form notes)."""
 
 
 def _add_config_flags(parser: argparse.ArgumentParser) -> None:
-    docs = field_docs(TrainConfig)
-    hints = typing.get_type_hints(TrainConfig)
-    for f in dataclasses.fields(TrainConfig):
-        if f.name == "extra":
-            continue
-        flag = "--" + f.name.replace("_", "-")
-        names = [flag, *FLAG_ALIASES.get(f.name, [])]
-        default = f.default if f.default is not dataclasses.MISSING else None
-        help_text = f"{docs.get(f.name, '')} (default: {default})"
-        hint = hints[f.name]
-        args = typing.get_args(hint)
-        if hint is bool:
-            parser.add_argument(*names, dest=f.name, action=argparse.BooleanOptionalAction,
-                                default=None, help=help_text)
-        elif typing.get_origin(hint) is tuple:
-            parser.add_argument(*names, dest=f.name, type=args[0], nargs="+", default=None,
-                                help=help_text)
-        elif isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
-            inner = next(a for a in args if a is not type(None))
-            parser.add_argument(*names, dest=f.name, type=inner, default=None, help=help_text)
+    """One flag per config field, in one argument group per family (which says which
+    algorithms read it); the help text is the field's docstring."""
+    groups = {fam.name: parser.add_argument_group(
+        f"{fam.title} options, read by {', '.join(fam.algos)}") for fam in FAMILIES}
+    for f in CONFIG_FIELDS:
+        names = ["--" + f.name.replace("_", "-"), *FLAG_ALIASES.get(f.name, [])]
+        allowed = f.constraints.describe()
+        help_text = f"{f.help} (default: {f.default}{'; ' + allowed if allowed else ''})"
+        add = groups[f.family].add_argument
+        if f.type is bool:
+            add(*names, dest=f.name, action=argparse.BooleanOptionalAction, default=None,
+                help=help_text)
+        elif typing.get_origin(f.type) is tuple:
+            add(*names, dest=f.name, type=typing.get_args(f.type)[0], nargs="+", default=None,
+                help=help_text)
         else:
-            parser.add_argument(*names, dest=f.name, type=hint, default=None, help=help_text)
+            add(*names, dest=f.name, type=f.type, default=None, help=help_text)
 
 
 def _config_from_args(args: argparse.Namespace) -> TrainConfig:
-    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)
-             if f.name != "extra" and getattr(args, f.name, None) is not None}
+    given = {f.name: getattr(args, f.name) for f in CONFIG_FIELDS
+             if getattr(args, f.name, None) is not None}
     return TrainConfig(**given)
 
 
@@ -105,8 +101,8 @@ def _train(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     if args.resume:
-        given = [f"--{k.replace('_', '-')}" for k, v in vars(args).items()
-                 if k in _CONFIG_FIELDS and v is not None]
+        given = [f"--{f.name.replace('_', '-')}" for f in CONFIG_FIELDS
+                 if getattr(args, f.name) is not None]
         if given:
             print(f"chpo train: --resume takes the run's config.json; {', '.join(given)} "
                   "would be ignored (edit config.json instead)", file=sys.stderr)
@@ -125,9 +121,6 @@ def _train(args: argparse.Namespace) -> int:
     out = Path(args.out)
     return _run_training(lambda: train(config, out, progress=not args.no_progress,
                                        overwrite=args.overwrite), "train", out)
-
-
-_CONFIG_FIELDS = frozenset(f.name for f in dataclasses.fields(TrainConfig)) - {"extra"}
 
 
 def _run_training(run: Any, command: str, out: Path) -> int:

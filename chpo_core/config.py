@@ -493,9 +493,9 @@ class Family(NamedTuple):
 
 
 FAMILIES = (
-    Family("common", CommonConfig, "every algorithm", ALGOS),
+    Family("common", CommonConfig, "common", ALGOS),
     Family("on-policy", OnPolicyConfig, "on-policy", ("chpo", "hpo", "hppo-lag")),
-    Family("switch", SwitchConfig, "CHPO's switch and cost updates", ("chpo",)),
+    Family("switch", SwitchConfig, "CHPO switch and cost-update", ("chpo",)),
     Family("lagrange", LagrangeConfig, "Lagrange multiplier", LAGRANGIAN_ALGOS),
     Family("off-policy", OffPolicyConfig, "off-policy", tuple(OFFPOLICY_DEFAULTS)),
 )
