@@ -1,13 +1,17 @@
 """``chpo_core.config.TrainConfig`` as ROS parameters (the policy and learner nodes).
 
-:data:`TrainParams` is a frozen dataclass *generated* from ``TrainConfig``: one
-:func:`chpo_ros.params.option` field per ``TrainConfig`` field, with the field's docstring
-as its description (``chpo train --help`` shows the same text), so the two never drift
-apart. Differences, all forced by ROS parameter types:
+:data:`TrainParams` is a frozen dataclass *generated* from
+:func:`chpo_core.config.config_fields` (the reflection ``chpo train``'s flags come from too):
+one :func:`chpo_ros.params.option` field per ``TrainConfig`` field, with the field's
+docstring as its description and its declared choices as the parameter's, so the two never
+drift apart. Ranges are not in the descriptors: ``TrainConfig`` checks them, naming the
+field. Differences, all forced by ROS parameter types:
 
-* ``X | None`` fields take a negative sentinel (any negative value means ``None``): ``-1``
-  for ``total_steps`` and ``minibatch_size`` (the per-task default), ``-1.0`` for
-  ``speed_limit`` ("off") and for any other optional number (e.g. ``lagrange_max``);
+* ``X | None`` fields take a sentinel for ``None``, one rule for every such field
+  (:data:`NONE_SENTINEL_DEFAULT`): a number any negative value, by default ``-1`` (e.g.
+  ``total_steps`` and ``minibatch_size``: the per-task default) or ``-1.0`` (e.g.
+  ``speed_limit``: "off"; ``lagrange_max``), a string the empty string (``cost_mode``: the
+  task's default), which is then one of its choices;
 * ``num_envs`` is not a parameter: a node serves ``len(env_namespaces)`` envs;
 * ``extra`` (free-form notes) is not a parameter.
 
@@ -16,19 +20,14 @@ Structural fields (the task, the network, the rollout shape, the seed) are read-
 between epochs). :func:`train_config` turns the declared values (or a ``config.json``)
 into a validated ``TrainConfig`` (``ValueError`` names the bad field).
 """
-
 from __future__ import annotations
 
 import dataclasses
 import json
-import types
-import typing
 from pathlib import Path
 from typing import Any
 
-from chpo_core.config import ALGOS, ROLLOUT_ACTORS, TrainConfig, field_docs
-from chpo_core.tasks import TASK_NAMES
-from chpo_core.tasks.zones import COST_MODES, LAYOUTS
+from chpo_core.config import ConfigField, TrainConfig, config_fields
 from chpo_ros.params import option
 
 EXCLUDED = ("num_envs", "extra")
@@ -40,32 +39,16 @@ RUNTIME_FIELDS = frozenset({
 })
 """Fields CHPO reads at every epoch: settable at runtime, applied before the next update."""
 
+# -- the one sentinel rule: how an optional field's None is spelled as a parameter ---------------
 NONE_SENTINEL_DEFAULT: dict[type, Any] = {int: -1, float: -1.0, str: ""}
 """Sentinel of an optional ``int`` / ``float`` field (any negative value stands for
 ``None``) and of an optional ``str`` field (the empty string)."""
 
 
-def _optional_fields() -> dict[str, Any]:
-    """``{name: sentinel}`` of every ``X | None`` field of ``TrainConfig`` (``X`` a number)."""
-    hints = typing.get_type_hints(TrainConfig)
-    out: dict[str, Any] = {}
-    for f in dataclasses.fields(TrainConfig):
-        tp = hints[f.name]
-        if f.name in EXCLUDED or not (isinstance(tp, types.UnionType)
-                                      or typing.get_origin(tp) is typing.Union):
-            continue
-        base = next(a for a in typing.get_args(tp) if a is not type(None))
-        if base not in NONE_SENTINEL_DEFAULT:
-            raise TypeError(f"TrainConfig.{f.name}: optional {base} has no ROS sentinel")
-        out[f.name] = NONE_SENTINEL_DEFAULT[base]
-    return out
-
-
-NONE_SENTINEL = _optional_fields()
-"""Value that stands for ``None`` per optional field (any negative value does)."""
-
-_CHOICES = {"task": TASK_NAMES, "algo": ALGOS, "cost_mode": ("", *COST_MODES),
-            "zone_layout": LAYOUTS, "rollout_actor": ROLLOUT_ACTORS}
+def _sentinel(f: ConfigField) -> Any:
+    if f.type not in NONE_SENTINEL_DEFAULT:
+        raise TypeError(f"TrainConfig.{f.name}: optional {f.type} has no ROS sentinel")
+    return NONE_SENTINEL_DEFAULT[f.type]
 
 
 def _is_none_sentinel(value: Any) -> bool:
@@ -73,24 +56,37 @@ def _is_none_sentinel(value: Any) -> bool:
     return value == "" if isinstance(value, str) else value < 0
 
 
+def _config_value(name: str, value: Any) -> Any:
+    """A parameter's value as the config field's: ``None`` for an optional field's sentinel."""
+    if name in NONE_SENTINEL and value is not None and _is_none_sentinel(value):
+        return None
+    return value
+
+
+PARAMETER_FIELDS = tuple(f for f in config_fields() if f.name not in EXCLUDED)
+"""The ``TrainConfig`` fields that are parameters, in their order."""
+
+NONE_SENTINEL = {f.name: _sentinel(f) for f in PARAMETER_FIELDS if f.optional}
+"""Value that stands for ``None`` per optional field (any negative value does)."""
+
+
+def _parameter(f: ConfigField, runtime: frozenset[str]) -> tuple[str, Any, Any]:
+    """``(name, type, option)`` of the parameter of ``f``: an optional field's default and
+    choices take its sentinel, and its description says so."""
+    default, text, choices = f.default, f.help, f.constraints.choices
+    if f.optional:
+        sentinel = NONE_SENTINEL[f.name]
+        text += (" (empty: None)" if f.type is str
+                 else f" (a negative value, e.g. {sentinel}: None)")
+        default = sentinel if default is None else default
+        choices = None if choices is None else (sentinel, *choices)
+    return f.name, f.type, option(default, text, choices=choices,
+                                  read_only=f.name not in runtime)
+
+
 def _make_train_params(name: str, runtime: frozenset[str]) -> type:
-    docs = field_docs(TrainConfig)
-    hints = typing.get_type_hints(TrainConfig)
-    fields: list[tuple[str, Any, Any]] = []
-    for f in dataclasses.fields(TrainConfig):
-        if f.name in EXCLUDED:
-            continue
-        tp, default = hints[f.name], f.default
-        text = docs.get(f.name, "")
-        if isinstance(tp, types.UnionType) or typing.get_origin(tp) is typing.Union:
-            tp = next(a for a in typing.get_args(tp) if a is not type(None))
-            sentinel = NONE_SENTINEL[f.name]
-            text += (" (empty: None)" if tp is str
-                     else f" (a negative value, e.g. {sentinel}: None)")
-            default = sentinel if default is None else default
-        fields.append((f.name, tp, option(default, text, choices=_CHOICES.get(f.name),
-                                          read_only=f.name not in runtime)))
-    cls = dataclasses.make_dataclass(name, fields, frozen=True)
+    cls = dataclasses.make_dataclass(name, [_parameter(f, runtime) for f in PARAMETER_FIELDS],
+                                     frozen=True)
     cls.__module__ = __name__
     cls.__doc__ = "Every ``TrainConfig`` field but ``num_envs`` and ``extra``, as parameters."
     return cls
@@ -119,27 +115,23 @@ def train_config(params: Any, num_envs: int, config_json: str = "") -> TrainConf
             raise ValueError(f"parameter config_json: num_envs = {cfg.num_envs} but this node "
                              f"serves {num_envs} env(s) (env_namespaces)")
         return cfg.resolved()
-    values = {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
-    for name in NONE_SENTINEL:
-        if _is_none_sentinel(values[name]):
-            values[name] = None
+    values = {f.name: _config_value(f.name, getattr(params, f.name))
+              for f in dataclasses.fields(params)}
     return TrainConfig(num_envs=num_envs, **values).resolved()
 
 
 def updated_config(cfg: TrainConfig, parameters: list[Any]) -> TrainConfig:
     """``cfg`` with runtime ``set_parameters`` applied (``ValueError`` if one is invalid or
     read-only; names of other parameters are ignored)."""
-    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    known = {f.name for f in config_fields()}
     changes: dict[str, Any] = {}
     for p in parameters:
         if p.name not in known:
             continue
         if p.name not in RUNTIME_FIELDS:
             raise ValueError(f"parameter {p.name} is read-only")
-        value = p.value
-        if p.name in NONE_SENTINEL and value is not None and _is_none_sentinel(value):
-            value = None
-        elif isinstance(getattr(cfg, p.name), float) and isinstance(value, int):
+        value = _config_value(p.name, p.value)
+        if isinstance(getattr(cfg, p.name), float) and isinstance(value, int):
             value = float(value)
         changes[p.name] = value
     return dataclasses.replace(cfg, **changes).resolved() if changes else cfg
