@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+import re
+
 import pytest
 
-from chpo_core.config import TrainConfig, field_docs
+from chpo_core.cli import build_parser
+from chpo_core.config import FAMILIES, TrainConfig, config_fields, field_docs
 
 
 @pytest.mark.parametrize(("kwargs", "field"), [
@@ -41,3 +45,53 @@ def test_every_field_has_help_text_and_round_trips():
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ValueError, match="unknown config fields"):
         TrainConfig.from_dict({"task": "moving", "batchsize": 3})
+
+
+def test_the_families_compose_every_field_once_in_order():
+    names = [f.name for f in dataclasses.fields(TrainConfig)]
+    assert [f.name for f in config_fields()] == names
+    per_family = [[f.name for f in dataclasses.fields(fam.cls)] for fam in FAMILIES]
+    assert [n for family in per_family for n in family] == names  # disjoint, in field order
+    family = {f.name: f.family for f in config_fields()}
+    assert family["gamma"] == "common" and family["clip_ratio"] == "on-policy"
+    assert family["switch_margin"] == "switch" and family["pid_kp"] == "lagrange"
+    assert family["replay_size"] == "off-policy"
+    # The flat names keep working everywhere.
+    cfg = dataclasses.replace(TrainConfig(gamma=0.9), tau=0.5, switch_margin=0.1)
+    assert (cfg.gamma, cfg.tau, cfg.switch_margin) == (0.9, 0.5, 0.1)
+
+
+def test_a_config_json_loads_whatever_its_key_order():
+    data = TrainConfig(task="hardmove", seed=3).resolved().to_dict()
+    assert TrainConfig.from_dict(dict(reversed(list(data.items())))).to_dict() == data
+
+
+@pytest.mark.parametrize("f", [f for f in config_fields() if f.constraints.low is not None],
+                         ids=lambda f: f.name)
+def test_every_declared_lower_bound_is_checked_naming_field_and_value(f):
+    low = f.constraints.low
+    bad = low if f.constraints.open_low else low - 1
+    value = (float(bad),) if f.type == tuple[float, ...] else f.type(bad)
+    with pytest.raises(ValueError, match=f"^{f.name} must be {re.escape(f.constraints.describe())}"
+                                         f", got {re.escape(str(value))}$"):
+        TrainConfig(**{f.name: value})
+
+
+@pytest.mark.parametrize("f", [f for f in config_fields() if f.constraints.choices],
+                         ids=lambda f: f.name)
+def test_every_declared_choice_is_checked(f):
+    for choice in f.constraints.choices:
+        assert getattr(TrainConfig(**{f.name: choice}), f.name) == choice
+    with pytest.raises(ValueError, match=f"^{f.name} must be one of .*, got 'nope'$"):
+        TrainConfig(**{f.name: "nope"})
+
+
+def test_help_groups_the_flags_by_family():
+    text = build_parser()._subparsers._group_actions[0].choices["train"].format_help()
+    headings = [f"{fam.title} options, read by {', '.join(fam.algos)}:" for fam in FAMILIES]
+    at = [text.index(h) for h in headings]
+    assert at == sorted(at)
+    on_policy, switch = text[at[1]:at[2]], text[at[2]:at[3]]
+    assert "--clip-ratio" in on_policy and "--switch-margin" not in on_policy
+    assert "--switch-margin" in switch
+    assert "(default: 0.2; in (0, 1))" in " ".join(on_policy.split())  # argparse wraps lines
