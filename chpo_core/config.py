@@ -400,7 +400,7 @@ class LagrangeConfig:
 
 @dataclass(frozen=True)
 class OffPolicyConfig:
-    """The off-policy baselines (paddpg-lag, pdqn-rco; :mod:`chpo_core.offpolicy`); ``None``
+    """The off-policy baselines (paddpg-lag, pdqn-rco; :mod:`chpo_core.algos.offpolicy`); ``None``
     fields take the algorithm's default, :data:`OFFPOLICY_DEFAULTS`."""
 
     replay_size: int | None = spec(None, low=1)
