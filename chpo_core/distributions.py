@@ -4,33 +4,42 @@
 of which only the parameters ``param_mask[k]`` marks as used by ``k`` count in the
 continuous log-probability (HPPO; the paper's Eq. 12 ratio of ``pi_c``). Samples are not
 squashed: the task clips ``p`` to ``[-1, 1]`` (DI-engine's HPPO does the same).
+
+This is the torch (autograd) view of :mod:`chpo_core.actor`: sampling, the mode and the
+log-probabilities are that module's functions, which acting uses as well; the entropies are
+only needed by the losses.
 """
 
 from __future__ import annotations
 
-import math
-
 import torch
 
-LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+from chpo_core.actor import LOG_SQRT_2PI, TORCH, log_probs, mode, sample
 
 
 class HybridDistribution:
     """A batch of hybrid action distributions (the Stable-Baselines3 ``Distribution`` shape).
 
     Args:
-        logits: ``(B, K)`` discrete logits.
+        log_pi: ``(B, K)`` normalised discrete log-probabilities (the actor's log-softmax
+            head; :meth:`from_logits` takes raw logits).
         mean: ``(B, P)`` Gaussian means.
         log_std: ``(P,)`` or ``(B, P)`` Gaussian log standard deviations.
         param_mask: ``(K, P)`` bool, the task's parameter mask.
     """
 
-    def __init__(self, logits: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor,
+    def __init__(self, log_pi: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor,
                  param_mask: torch.Tensor):
-        self.logits = logits - logits.logsumexp(dim=-1, keepdim=True)  # normalised log-probs
+        self.logits = log_pi  # normalised log-probs
         self.mean = mean
         self.log_std = log_std.expand_as(mean)
         self.param_mask = param_mask.to(dtype=mean.dtype)
+
+    @classmethod
+    def from_logits(cls, logits: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor,
+                    param_mask: torch.Tensor) -> HybridDistribution:
+        """The distribution with ``pi_d = softmax(logits)``."""
+        return cls(TORCH.log_softmax(logits), mean, log_std, param_mask)
 
     @property
     def probs(self) -> torch.Tensor:
@@ -42,20 +51,16 @@ class HybridDistribution:
 
     def sample(self, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Draw ``(k (B,), p (B, P))``; every parameter is drawn, used or not."""
-        k = torch.multinomial(self.probs, 1, generator=generator).squeeze(-1)
-        noise = torch.randn(self.mean.shape, generator=generator, dtype=self.mean.dtype)
-        return k, self.mean + noise * self.log_std.exp()
+        return sample(TORCH, self.logits, self.mean, self.log_std.exp(), generator)
 
     def mode(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The deterministic action: argmax discrete, mean parameters."""
-        return self.logits.argmax(dim=-1), self.mean
+        return mode(self.logits, self.mean)
 
     def log_prob(self, k: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(log pi_d(k), log pi_c(p_used))``, each ``(B,)``; the second sums over used params."""
-        log_d = self.logits.gather(-1, k.unsqueeze(-1)).squeeze(-1)
-        z = (p - self.mean) / self.log_std.exp()
-        per_param = -0.5 * z * z - self.log_std - LOG_SQRT_2PI
-        return log_d, (per_param * self.used(k)).sum(dim=-1)
+        gauss = (self.log_std, self.log_std.exp())
+        return log_probs(TORCH, self.logits, self.mean, gauss, self.param_mask, k, p)
 
     def entropy(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``(H_d, E_k[H_c(k)])``, each ``(B,)``; their sum is the joint entropy ``H(k, p)``."""

@@ -7,6 +7,9 @@ sizes ``(256, 128, 64, 64, 64)``. :class:`EnsembleMLP` keeps ``E`` independent M
 shape as stacked weights ``(E, in, out)`` and runs them with batched matmuls. The members
 share no parameter; Adam is element-wise, so training the stack is training ``E`` separate
 networks, only faster (measured: 1.6-1.8x per minibatch on this machine's 2 cores).
+
+The modules here hold the parameters and the normaliser's statistics; their forward passes
+are :mod:`chpo_core.actor`'s functions (the one definition acting uses too).
 """
 
 from __future__ import annotations
@@ -19,10 +22,12 @@ import numpy as np
 import torch
 from torch import nn
 
-HIDDEN_SIZES = (256, 128, 64, 64, 64)
+from chpo_core.actor import CONTINUOUS_ACTOR as CONTINUOUS_ACTOR
+from chpo_core.actor import DISCRETE_ACTOR as DISCRETE_ACTOR
+from chpo_core.actor import REWARD_CRITIC as REWARD_CRITIC
+from chpo_core.actor import TORCH, layer_stack, normalize, obs_denominator
 
-DISCRETE_ACTOR, CONTINUOUS_ACTOR, REWARD_CRITIC = 0, 1, 2
-"""Member indices; cost critic ``i`` is member ``3 + i``."""
+HIDDEN_SIZES = (256, 128, 64, 64, 64)
 
 
 class EnsembleMLP(nn.Module):
@@ -57,12 +62,8 @@ class EnsembleMLP(nn.Module):
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         """``x (B, in)`` -> one ``(B, out_dims[e])`` tensor per member."""
-        h = x.unsqueeze(0).expand(len(self.out_dims), -1, -1)
-        last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            h = torch.baddbmm(b, h, w)
-            if i < last:
-                h = torch.relu(h)
+        h = layer_stack(TORCH, TORCH.broadcast(x, len(self.out_dims)), self.weights,
+                        self.biases)
         return [h[e, :, :d] for e, d in enumerate(self.out_dims)]
 
     def member_grad_norms(self) -> torch.Tensor:
@@ -121,8 +122,7 @@ class ObsNormalizer(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         if not self.enabled:
             return obs
-        scaled = (obs.double() - self.mean) / torch.sqrt(self.var + 1e-8)
-        return scaled.clamp(-self.clip, self.clip).to(obs.dtype)
+        return normalize(TORCH, obs, self.mean, obs_denominator(TORCH, self.var), self.clip)
 
     @torch.no_grad()
     def update(self, batch: np.ndarray) -> None:

@@ -2,7 +2,8 @@
 
 :class:`HybridActorCritic` is everything a policy needs to act (the ROS policy node loads
 it from a checkpoint) and everything CHPO trains. ``act`` works on numpy observations and
-returns the hybrid action with its behaviour log-probabilities.
+returns the hybrid action with its behaviour log-probabilities. Its forward pass, training's
+and acting's, is :mod:`chpo_core.actor`'s (written once there for torch and numpy).
 """
 
 from __future__ import annotations
@@ -15,15 +16,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from chpo_core.distributions import HybridDistribution
-from chpo_core.networks import (
-    CONTINUOUS_ACTOR,
-    DISCRETE_ACTOR,
-    HIDDEN_SIZES,
+from chpo_core.actor import (
     REWARD_CRITIC,
-    EnsembleMLP,
-    ObsNormalizer,
+    TORCH,
+    actor_forward,
+    actor_weights,
+    choose,
+    member_outputs,
 )
+from chpo_core.distributions import HybridDistribution
+from chpo_core.networks import HIDDEN_SIZES, EnsembleMLP, ObsNormalizer
 
 LOG_STD_INIT = math.log(0.3)
 """Initial log-std of the Gaussian: DI-engine's HPPO uses a fixed sigma of 0.3 on these tasks;
@@ -74,27 +76,25 @@ class HybridActorCritic(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> tuple[HybridDistribution, torch.Tensor, torch.Tensor]:
         """``obs (B, obs_dim)`` raw -> (distribution, ``V_r (B,)``, ``V_c (B, m)``)."""
-        out = self.net(self.normalizer(obs))
-        dist = HybridDistribution(out[DISCRETE_ACTOR], torch.tanh(out[CONTINUOUS_ACTOR]),
-                                  self.log_std, self.param_mask)
-        value_costs = torch.cat(out[REWARD_CRITIC + 1:], dim=-1)
-        return dist, out[REWARD_CRITIC].squeeze(-1), value_costs
+        h, log_pi, mean = actor_forward(TORCH, actor_weights(self, TORCH), obs)
+        dist = HybridDistribution(log_pi, mean, self.log_std, self.param_mask)
+        return (dist, *critic_values(h))
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def act(self, obs: np.ndarray, deterministic: bool = False,
             generator: torch.Generator | None = None) -> PolicyOutput:
         """Actions for raw observations ``obs (N, obs_dim)``; sampled unless ``deterministic``."""
-        dist, v_r, v_c = self(torch.as_tensor(np.asarray(obs, dtype=np.float32)))
-        k, p = dist.mode() if deterministic else dist.sample(generator)
-        log_d, log_c = dist.log_prob(k, p)
-        return PolicyOutput(k.numpy().astype(np.int64), p.numpy().astype(np.float32),
-                            log_d.double().numpy(), log_c.double().numpy(),
-                            v_r.double().numpy(), v_c.double().numpy())
+        w = actor_weights(self, TORCH)
+        h, log_pi, mean = actor_forward(TORCH, w, TORCH.observations(obs))
+        action = choose(TORCH, w, log_pi, mean, deterministic, generator)
+        v_r, v_c = critic_values(h)
+        return PolicyOutput(*action, v_r.double().numpy(), v_c.double().numpy())
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def values(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(V_r (N,), V_c (N, m))`` for raw observations."""
-        _, v_r, v_c = self(torch.as_tensor(np.asarray(obs, dtype=np.float32)))
+        h = member_outputs(TORCH, actor_weights(self, TORCH), TORCH.observations(obs))
+        v_r, v_c = critic_values(h)
         return v_r.double().numpy(), v_c.double().numpy()
 
     def architecture(self) -> dict[str, object]:
@@ -109,3 +109,9 @@ class HybridActorCritic(nn.Module):
         return cls(arch["obs_dim"], arch["num_discrete"], arch["num_params"], arch["num_costs"],
                    np.asarray(arch["param_mask"], dtype=bool), tuple(arch["hidden"]),
                    normalize_obs=arch["normalize_obs"])
+
+
+def critic_values(h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(V_r (B,), V_c (B, m))`` from the members' outputs ``h (members, B, width)``."""
+    value_costs = torch.cat([h[e, :, :1] for e in range(REWARD_CRITIC + 1, len(h))], dim=-1)
+    return h[REWARD_CRITIC, :, :1].squeeze(-1), value_costs

@@ -32,7 +32,8 @@ def make_dist(mask, batch: int, seed: int, per_row_std: bool = False) -> HybridD
     mean = torch.randn(batch, p_dim, generator=g, dtype=torch.float64)
     shape = (batch, p_dim) if per_row_std else (p_dim,)
     log_std = 0.5 * torch.randn(*shape, generator=g, dtype=torch.float64) - 0.5
-    return HybridDistribution(logits, mean, log_std, torch.tensor(mask, dtype=torch.bool))
+    return HybridDistribution.from_logits(logits, mean, log_std,
+                                          torch.tensor(mask, dtype=torch.bool))
 
 
 def gauss_log_pdf(x: float, mu: float, log_sigma: float) -> float:
@@ -55,8 +56,9 @@ def test_discrete_log_prob_is_log_softmax(task):
     g = torch.Generator().manual_seed(1)
     logits = 2.0 * torch.randn(5, len(mask), generator=g, dtype=torch.float64) + 7.0
     mean = torch.zeros(5, len(mask[0]), dtype=torch.float64)
-    dist = HybridDistribution(logits, mean, torch.zeros(len(mask[0]), dtype=torch.float64),
-                              torch.tensor(mask))
+    dist = HybridDistribution.from_logits(logits, mean,
+                                          torch.zeros(len(mask[0]), dtype=torch.float64),
+                                          torch.tensor(mask))
     p = torch.zeros_like(mean)
     for kk in range(len(mask)):
         k = torch.full((5,), kk)
