@@ -2,10 +2,10 @@
 "Lockstep speed").
 
 A lockstep sim and policy block between messages. This measures, in one process and without
-ROS, the CPU time (``time.thread_time``) of the policy node's inference (``LeanActor.act``,
-stochastic, a fresh Moving network, one torch thread), of the sim's env step
-(``sim_nodes.backends.TaskBackend``, Moving with 4 zones) and of the numpy actor
-(``chpo_core.numpy_actor.NumpyActor.act``, ``rollout_actor="numpy"``: the same
+ROS, the CPU time (``time.thread_time``) of the policy node's inference
+(``chpo_core.actor.TorchActor.act``, stochastic, a fresh Moving network, one torch thread),
+of the sim's env step (``sim_nodes.backends.TaskBackend``, Moving with 4 zones) and of the
+numpy actor (``chpo_core.actor.NumpyActor.act``, ``rollout_actor="numpy"``: the same
 distribution, numpy floats). Each call is preceded by nothing, by a ``sleep`` or by a busy
 wait of the same length. ``--cpu-latency-us 0`` holds a CPU wake-up latency request
 (``chpo_ros.cpu_latency``, needs root) for the whole run.
@@ -27,10 +27,9 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from chpo_core.actor import NumpyActor, TorchActor, sample_rng  # noqa: E402
 from chpo_core.config import TrainConfig  # noqa: E402
-from chpo_core.numpy_actor import NumpyActor, sample_rng  # noqa: E402
 from chpo_ros.cpu_latency import hold_cpu_latency  # noqa: E402
-from chpo_ros.policy_core import LeanActor  # noqa: E402
 from chpo_ros.policy_node import fresh_model  # noqa: E402
 from sim_nodes.backends import TaskBackend  # noqa: E402
 
@@ -77,7 +76,7 @@ def measure(calls: int, cpu_latency_us: int | None) -> None:
     obs = backend.reset(0)[None, :].astype(np.float32)
     params = np.zeros(backend.spec.num_params, np.float32)
     model = fresh_model(TrainConfig(task="moving", num_zones=4, cost_mode="entry"))
-    actor, numpy_actor = LeanActor(model), NumpyActor(model)
+    actor, numpy_actor = TorchActor(model), NumpyActor(model)
     generator, rng = torch.Generator().manual_seed(0), sample_rng(0)
 
     def env_step() -> None:
@@ -85,7 +84,7 @@ def measure(calls: int, cpu_latency_us: int | None) -> None:
         if step.terminated or step.truncated:
             backend.reset(None)
 
-    works = [("inference (LeanActor.act)", lambda: actor.act(obs, generator=generator)),
+    works = [("inference (TorchActor.act)", lambda: actor.act(obs, generator=generator)),
              ("env step (TaskBackend.step)", env_step),
              ("inference (NumpyActor.act)", lambda: numpy_actor.act(obs, rng=rng))]
     request = "none" if cpu_latency_us is None else f"{cpu_latency_us} us"

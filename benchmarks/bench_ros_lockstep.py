@@ -9,7 +9,7 @@ rclpy ping-pong of the same messages measured in the same run (docs/ros_performa
   message pattern, sim and policy doing no work at all.
 * **ping-pong + the work** (the design's floor): the bare ping-pong, where the ping steps a
   real Moving env (``sim_nodes.backends.TaskBackend``, as ``chpo-sim`` does) before each
-  observation and the pong runs the policy node's inference (``LeanActor.act``, stochastic,
+  observation and the pong runs the policy node's inference (``TorchActor.act``, stochastic,
   a fresh network) before each answer: the two processes' own work plus the transport, and
   nothing of the nodes' bookkeeping, recorder or learner.
 * **graph, 1 env / 4 envs**: ``chpo-launch`` starts ``chpo-sim`` x N (Moving, lockstep,
@@ -187,12 +187,11 @@ def _moving_backend() -> Any:
 
 def _inference(rollout_actor: str) -> Any:
     """The policy node's inference on a fresh Moving network, one torch thread:
-    ``LeanActor.act`` (``rollout_actor`` torch) or ``NumpyActor.act`` (numpy)."""
+    ``TorchActor.act`` (``rollout_actor`` torch) or ``NumpyActor.act`` (numpy)."""
     import torch
 
+    from chpo_core.actor import NumpyActor, TorchActor, sample_rng
     from chpo_core.config import TrainConfig
-    from chpo_core.numpy_actor import NumpyActor, sample_rng
-    from chpo_ros.policy_core import LeanActor
     from chpo_ros.policy_node import fresh_model
 
     torch.set_num_threads(1)
@@ -200,7 +199,7 @@ def _inference(rollout_actor: str) -> Any:
     if rollout_actor == "numpy":
         numpy_actor, rng = NumpyActor(model), sample_rng(0)
         return lambda obs: numpy_actor.act(obs, rng=rng)
-    actor = LeanActor(model)
+    actor = TorchActor(model)
     generator = torch.Generator().manual_seed(0)
     return lambda obs: actor.act(obs, generator=generator)
 

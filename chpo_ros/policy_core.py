@@ -5,10 +5,11 @@ node hands it every observation of env ``i`` (already checked against the TaskSp
 every verified weight update; it returns the ``(env index, ActionData)`` pairs to publish.
 
 **Answers.** A non-terminal ``Observation(e, k)`` is answered with ``HybridAction(e, k)``:
-``k, p`` from :meth:`HybridActorCritic.act` (sampled with the core's ``torch.Generator``
-seeded with ``seed``, or the mode when ``deterministic``; with ``rollout_actor="numpy"``,
-from :class:`~chpo_core.numpy_actor.NumpyActor` and its own generator, as headless
-rollouts with that setting), its behaviour log-probabilities,
+``k, p`` from :class:`~chpo_core.actor.TorchActor`, bit for bit
+:meth:`HybridActorCritic.act`'s (sampled with the core's ``torch.Generator`` seeded with
+``seed``, or the mode when ``deterministic``; with ``rollout_actor="numpy"``, from
+:class:`~chpo_core.actor.NumpyActor` and its own generator, as headless rollouts with that
+setting), its behaviour log-probabilities,
 the current ``policy_version`` and ``source = SOURCE_POLICY``. Terminal observations are
 never answered. A newer observation of an env replaces a pending (unanswered) one.
 
@@ -69,10 +70,8 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
+from chpo_core.actor import ActorSample, NumpyActor, TorchActor, sample_rng
 from chpo_core.config import ROLLOUT_ACTORS
-from chpo_core.distributions import LOG_SQRT_2PI
-from chpo_core.networks import CONTINUOUS_ACTOR, DISCRETE_ACTOR
-from chpo_core.numpy_actor import ActorSample, NumpyActor, sample_rng
 from chpo_core.policy import HybridActorCritic
 from chpo_ros.conversions import SOURCE_POLICY, ActionData, ObservationData
 from chpo_ros.validation import (
@@ -83,83 +82,6 @@ from chpo_ros.validation import (
     check_nonfinite_policy,
     check_observation,
 )
-
-
-class ActBatch(NamedTuple):
-    """What answering needs from one ``act`` call (numpy, one row per env)."""
-
-    k: np.ndarray
-    """``(N,)`` int64."""
-    p: np.ndarray
-    """``(N, P)`` float32."""
-    log_prob_discrete: np.ndarray
-    """``(N,)`` float64."""
-    log_prob_continuous: np.ndarray
-    """``(N,)`` float64."""
-
-
-class LeanActor:
-    """``HybridActorCritic.act`` without its overhead, bit for bit the same actions.
-
-    The same tensor operations in the same order on the same weights (so the same floats and
-    the same generator draws as headless ``model.act``, tested), minus what costs time per
-    call and not per flop: autograd bookkeeping (``torch.inference_mode``), ``nn.Module``
-    dispatch, the distribution object, re-deriving ``sqrt(var + 1e-8)`` and ``exp(log_std)``
-    (computed once per weight version by :meth:`refresh`), and building the critics' numpy
-    outputs, which a policy node never publishes. The critics still run inside the one
-    ensemble matmul (dropping them would change the batched kernel's shape).
-    """
-
-    def __init__(self, model: HybridActorCritic):
-        self.model = model
-        self.refresh()
-
-    def refresh(self) -> None:
-        """Re-read the weights (call after ``load_state_dict``)."""
-        m = self.model
-        with torch.inference_mode():
-            self.weights = [w.detach() for w in m.net.weights]
-            self.biases = [b.detach() for b in m.net.biases]
-            self.last = len(self.weights) - 1
-            self.members = len(m.net.out_dims)
-            norm = m.normalizer
-            self.normalize = bool(norm.enabled)
-            self.clip = float(norm.clip)
-            self.obs_mean = norm.mean.detach().clone()
-            self.obs_denom = torch.sqrt(norm.var.detach() + 1e-8)
-            self.log_std = m.log_std.detach().clone()
-            self.std = self.log_std.exp()
-            self.mask = m.param_mask.to(dtype=torch.float32)
-            self.k_dim, self.p_dim = m.num_discrete, m.num_params
-
-    def act(self, obs: np.ndarray, deterministic: bool = False,
-            generator: torch.Generator | None = None) -> ActBatch:
-        """``obs (N, obs_dim)`` float32 -> actions and behaviour log-probabilities."""
-        with torch.inference_mode():
-            x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
-            if self.normalize:  # ObsNormalizer.forward
-                x = ((x.double() - self.obs_mean) / self.obs_denom).clamp(
-                    -self.clip, self.clip).to(torch.float32)
-            h = x.unsqueeze(0).expand(self.members, -1, -1)  # EnsembleMLP.forward
-            for i in range(self.last + 1):
-                h = torch.baddbmm(self.biases[i], h, self.weights[i])
-                if i < self.last:
-                    h = torch.relu(h)
-            logits = h[DISCRETE_ACTOR, :, :self.k_dim]  # HybridDistribution
-            logits = logits - logits.logsumexp(dim=-1, keepdim=True)
-            mean = torch.tanh(h[CONTINUOUS_ACTOR, :, :self.p_dim])
-            if deterministic:
-                k, p = logits.argmax(dim=-1), mean
-            else:
-                k = torch.multinomial(logits.exp(), 1, generator=generator).squeeze(-1)
-                noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
-                p = mean + noise * self.std
-            log_d = logits.gather(-1, k.unsqueeze(-1)).squeeze(-1)
-            z = (p - mean) / self.std
-            per_param = -0.5 * z * z - self.log_std - LOG_SQRT_2PI
-            log_c = (per_param * self.mask[k]).sum(dim=-1)
-            return ActBatch(k.numpy().astype(np.int64), p.numpy().astype(np.float32),
-                            log_d.double().numpy(), log_c.double().numpy())
 
 
 class NetworkShape(NamedTuple):
@@ -303,8 +225,8 @@ class PolicyCore:
             raise ValueError(f"rollout_actor must be one of {ROLLOUT_ACTORS}, got "
                              f"{rollout_actor!r}")
         self.model = model
-        self.actor: LeanActor | NumpyActor = (NumpyActor(model) if rollout_actor == "numpy"
-                                              else LeanActor(model))
+        self.actor: TorchActor | NumpyActor = (NumpyActor(model) if rollout_actor == "numpy"
+                                               else TorchActor(model))
         self.num_envs = num_envs
         self.version = int(version)
         self.generator = torch.Generator().manual_seed(int(seed))
@@ -493,7 +415,7 @@ class PolicyCore:
         rows = [self._pending[i] for i in envs]
         assert all(r is not None for r in rows)
         obs = np.stack([r.obs for r in rows])  # type: ignore[union-attr]
-        out: ActBatch | ActorSample = self.actor.act(obs, self.deterministic, self._draws)
+        out: ActorSample = self.actor.act(obs, self.deterministic, self._draws)
         self.stats.act_calls += 1
         answers = []
         for j, (i, row) in enumerate(zip(envs, rows, strict=True)):

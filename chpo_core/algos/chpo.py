@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from chpo_core.actor import NumpyActor, sample_rng
 from chpo_core.buffers import RolloutBatch, RolloutBuffer
 from chpo_core.checkpoint import env_state_dict, load_env_state
 from chpo_core.config import TrainConfig
@@ -53,7 +54,6 @@ from chpo_core.losses import (
     value_loss,
 )
 from chpo_core.networks import CONTINUOUS_ACTOR, REWARD_CRITIC
-from chpo_core.numpy_actor import NumpyActor, sample_rng
 from chpo_core.policy import HybridActorCritic, PolicyOutput
 from chpo_core.tasks import HybridVectorEnv, make_task
 

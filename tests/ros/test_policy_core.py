@@ -8,13 +8,12 @@ import torch
 
 pytest.importorskip("chpo_msgs.msg")
 
-from chpo_core.numpy_actor import NumpyActor, sample_rng
+from chpo_core.actor import NumpyActor, sample_rng
 from chpo_core.policy import HybridActorCritic
 from chpo_ros.conversions import SOURCE_POLICY, ObservationData
 from chpo_ros.policy_core import (
     EpisodeLog,
     EpisodeMeter,
-    LeanActor,
     NetworkShape,
     PolicyCore,
 )
@@ -67,45 +66,6 @@ def test_numpy_rollout_actor_answers_as_the_headless_numpy_actor() -> None:
         assert a.log_prob_continuous == want.log_prob_continuous[0]
     with pytest.raises(ValueError, match="rollout_actor must be one of"):
         PolicyCore(model(), 1, rollout_actor="onnx")
-
-
-@pytest.mark.parametrize("task", ["moving", "hardmove"])
-def test_lean_actor_is_bit_identical_to_model_act(task: str) -> None:
-    """The node's fast inference path gives exactly ``HybridActorCritic.act``'s actions and
-    log-probabilities and consumes the generator identically (batches of 1 and 4, sampled
-    and deterministic, a trained-looking normaliser and log-std, after a weight swap)."""
-    from chpo_core.tasks import make_task
-
-    spec = make_task(task).spec
-    rng = np.random.default_rng(0)
-
-    def net(seed: int) -> HybridActorCritic:
-        torch.manual_seed(seed)
-        m = HybridActorCritic(spec.obs_dim, spec.num_discrete, spec.num_params,
-                              spec.num_costs, spec.param_mask).eval()
-        with torch.no_grad():
-            m.normalizer.update(rng.standard_normal((64, spec.obs_dim)) * 3 + 1)
-            m.log_std.add_(0.2 * seed)
-        return m
-
-    ref, fast_model = net(1), net(1)
-    fast_model.load_state_dict(ref.state_dict())
-    lean = LeanActor(fast_model)
-    g_ref, g_lean = torch.Generator().manual_seed(5), torch.Generator().manual_seed(5)
-    for it in range(120):
-        if it == 60:  # a PolicyUpdate: same new weights in both, then refresh
-            state = net(2).state_dict()
-            ref.load_state_dict(state)
-            fast_model.load_state_dict(state)
-            lean.refresh()
-        n = 1 if it % 2 else 4
-        x = (rng.standard_normal((n, spec.obs_dim)) * 4).astype(np.float32)
-        det = it % 5 == 0
-        a = ref.act(x, deterministic=det, generator=g_ref)
-        b = lean.act(x, deterministic=det, generator=g_lean)
-        for name in ("k", "p", "log_prob_discrete", "log_prob_continuous"):
-            want, got = getattr(a, name), getattr(b, name)
-            assert got.dtype == want.dtype and np.array_equal(got, want), (it, name)
 
 
 def test_deterministic_answers_are_the_mode() -> None:

@@ -26,10 +26,10 @@ from conftest import REPO, spin_until
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 
+from chpo_core.actor import NumpyActor
 from chpo_core.algos.chpo import CHPO, TRAIN_SEED_STRIDE
 from chpo_core.checkpoint import load_checkpoint, save_checkpoint, sha256_of
 from chpo_core.config import TrainConfig
-from chpo_core.numpy_actor import NumpyActor
 from chpo_ros import conversions as cv
 from chpo_ros import interfaces as itf
 from chpo_ros.graph import evaluation_graph, training_graph

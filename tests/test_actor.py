@@ -1,9 +1,10 @@
-"""The numpy actor (``rollout_actor="numpy"``): the torch policy's distribution in numpy.
+"""The actors of chpo_core.actor: the torch one is ``model.act`` bit for bit; the numpy one
+(``rollout_actor="numpy"``) is the torch policy's distribution in numpy.
 
-Its floats are not torch's (another matmul), so these tests compare within float32
-rounding, check the sampled frequencies against the probabilities, and show that a headless
-run with it is reproducible and resumes bit for bit (the ROS equivalence with it is in
-``tests/ros/test_ros_training.py``).
+The numpy actor's floats are not torch's (another matmul), so its tests compare within
+float32 rounding, check the sampled frequencies against the probabilities, and show that a
+headless run with it is reproducible and resumes bit for bit (the ROS equivalence with it is
+in ``tests/ros/test_ros_training.py``).
 """
 
 from __future__ import annotations
@@ -13,9 +14,9 @@ import pytest
 import torch
 from test_chpo import assert_rows_equal, assert_states_equal, model_state, tiny
 
+from chpo_core.actor import NumpyActor, TorchActor, sample_rng
 from chpo_core.algos.chpo import CHPO
 from chpo_core.config import TrainConfig
-from chpo_core.numpy_actor import NumpyActor, sample_rng
 from chpo_core.policy import HybridActorCritic
 from chpo_core.tasks import make_task
 
@@ -37,6 +38,60 @@ def sharp_model(task: str = "moving", seed: int = 0) -> HybridActorCritic:
 
 def observations(model: HybridActorCritic, n: int = 64, seed: int = 1) -> np.ndarray:
     return np.random.default_rng(seed).normal(size=(n, model.obs_dim)).astype(np.float32)
+
+
+@pytest.mark.parametrize("task", ["moving", "hardmove"])
+def test_torch_actor_is_bit_identical_to_model_act(task: str) -> None:
+    """The policy node's inference path gives exactly ``HybridActorCritic.act``'s actions and
+    log-probabilities and consumes the generator identically (batches of 1 and 4, sampled
+    and deterministic, a trained-looking normaliser and log-std, after a weight swap)."""
+    spec = make_task(task).spec
+    rng = np.random.default_rng(0)
+
+    def net(seed: int) -> HybridActorCritic:
+        torch.manual_seed(seed)
+        m = HybridActorCritic(spec.obs_dim, spec.num_discrete, spec.num_params,
+                              spec.num_costs, spec.param_mask).eval()
+        with torch.no_grad():
+            m.normalizer.update(rng.standard_normal((64, spec.obs_dim)) * 3 + 1)
+            m.log_std.add_(0.2 * seed)
+        return m
+
+    ref, fast_model = net(1), net(1)
+    fast_model.load_state_dict(ref.state_dict())
+    lean = TorchActor(fast_model)
+    g_ref, g_lean = torch.Generator().manual_seed(5), torch.Generator().manual_seed(5)
+    for it in range(120):
+        if it == 60:  # a PolicyUpdate: same new weights in both, then refresh
+            state = net(2).state_dict()
+            ref.load_state_dict(state)
+            fast_model.load_state_dict(state)
+            lean.refresh()
+        n = 1 if it % 2 else 4
+        x = (rng.standard_normal((n, spec.obs_dim)) * 4).astype(np.float32)
+        det = it % 5 == 0
+        a = ref.act(x, deterministic=det, generator=g_ref)
+        b = lean.act(x, deterministic=det, generator=g_lean)
+        for name in ("k", "p", "log_prob_discrete", "log_prob_continuous"):
+            want, got = getattr(a, name), getattr(b, name)
+            assert got.dtype == want.dtype and np.array_equal(got, want), (it, name)
+
+
+@pytest.mark.parametrize("task", ["moving", "parking"])
+def test_model_act_is_the_training_forward(task: str) -> None:
+    """``model.act``'s log-probabilities and values are the training forward's on the same
+    batch, bit for bit (the first PPO ratio of an update is exactly 1)."""
+    model = sharp_model(task)
+    obs = observations(model)
+    out = model.act(obs, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        dist, v_r, v_c = model(torch.from_numpy(obs))
+        log_d, log_c = dist.log_prob(torch.from_numpy(out.k), torch.from_numpy(out.p))
+    np.testing.assert_array_equal(out.log_prob_discrete, log_d.double().numpy())
+    np.testing.assert_array_equal(out.log_prob_continuous, log_c.double().numpy())
+    np.testing.assert_array_equal(out.value_reward, v_r.double().numpy())
+    np.testing.assert_array_equal(out.value_costs, v_c.double().numpy())
+    np.testing.assert_array_equal(model.values(obs)[0], out.value_reward)
 
 
 @pytest.mark.parametrize("task", ["moving", "parking"])
@@ -70,11 +125,11 @@ def test_forward_and_log_probs_match_the_torch_policy(task) -> None:
 def test_normalised_input_is_torch_bit_for_bit() -> None:
     model = sharp_model()
     obs = observations(model) * 40  # some entries clip
-    actor = NumpyActor(model)
-    x = ((obs - actor.obs_mean) / actor.obs_denom).clip(-actor.clip, actor.clip)
+    w = NumpyActor(model).weights
+    x = ((obs - w.obs_mean) / w.obs_denom).clip(-w.clip, w.clip)
     with torch.no_grad():
         expected = model.normalizer(torch.from_numpy(obs)).numpy()
-    assert (np.abs(expected) == actor.clip).any()
+    assert (np.abs(expected) == w.clip).any()
     np.testing.assert_array_equal(x.astype(np.float32), expected)
 
 
