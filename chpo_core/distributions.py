@@ -47,7 +47,7 @@ class HybridDistribution:
 
     def used(self, k: torch.Tensor) -> torch.Tensor:
         """``(B, P)`` float mask of the parameters the actions ``k`` use."""
-        return self.param_mask[k]
+        return TORCH.rows(self.param_mask, k)
 
     def sample(self, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Draw ``(k (B,), p (B, P))``; every parameter is drawn, used or not."""

@@ -62,8 +62,8 @@ class EnsembleMLP(nn.Module):
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         """``x (B, in)`` -> one ``(B, out_dims[e])`` tensor per member."""
-        h = layer_stack(TORCH, TORCH.broadcast(x, len(self.out_dims)), self.weights,
-                        self.biases)
+        h = layer_stack(TORCH, TORCH.broadcast(x, len(self.out_dims)), list(self.weights),
+                        list(self.biases))
         return [h[e, :, :d] for e, d in enumerate(self.out_dims)]
 
     def member_grad_norms(self) -> torch.Tensor:

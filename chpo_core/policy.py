@@ -16,14 +16,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from chpo_core.actor import (
-    REWARD_CRITIC,
-    TORCH,
-    actor_forward,
-    actor_weights,
-    choose,
-    member_outputs,
-)
+from chpo_core.actor import REWARD_CRITIC, TORCH, actor_forward, actor_weights, member_outputs
+from chpo_core.actor import act as actor_act
 from chpo_core.distributions import HybridDistribution
 from chpo_core.networks import HIDDEN_SIZES, EnsembleMLP, ObsNormalizer
 
@@ -84,18 +78,14 @@ class HybridActorCritic(nn.Module):
     def act(self, obs: np.ndarray, deterministic: bool = False,
             generator: torch.Generator | None = None) -> PolicyOutput:
         """Actions for raw observations ``obs (N, obs_dim)``; sampled unless ``deterministic``."""
-        w = actor_weights(self, TORCH)
-        h, log_pi, mean = actor_forward(TORCH, w, TORCH.observations(obs))
-        action = choose(TORCH, w, log_pi, mean, deterministic, generator)
-        v_r, v_c = critic_values(h)
-        return PolicyOutput(*action, v_r.double().numpy(), v_c.double().numpy())
+        action, h = actor_act(TORCH, actor_weights(self, TORCH), obs, deterministic, generator)
+        return PolicyOutput(*action, *critic_arrays(h))
 
     @torch.inference_mode()
     def values(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(V_r (N,), V_c (N, m))`` for raw observations."""
-        h = member_outputs(TORCH, actor_weights(self, TORCH), TORCH.observations(obs))
-        v_r, v_c = critic_values(h)
-        return v_r.double().numpy(), v_c.double().numpy()
+        return critic_arrays(member_outputs(TORCH, actor_weights(self, TORCH),
+                                            TORCH.observations(obs)))
 
     def architecture(self) -> dict[str, object]:
         """Constructor arguments, saved with checkpoints (JSON-safe)."""
@@ -115,3 +105,10 @@ def critic_values(h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``(V_r (B,), V_c (B, m))`` from the members' outputs ``h (members, B, width)``."""
     value_costs = torch.cat([h[e, :, :1] for e in range(REWARD_CRITIC + 1, len(h))], dim=-1)
     return h[REWARD_CRITIC, :, :1].squeeze(-1), value_costs
+
+
+def critic_arrays(h: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`critic_values` as float64 numpy arrays (float32 -> float64 is exact; numpy's
+    conversion costs less per call than torch's)."""
+    v_r, v_c = critic_values(h)
+    return v_r.numpy().astype(np.float64), v_c.numpy().astype(np.float64)
