@@ -324,7 +324,7 @@ class OnPolicyConfig:
     """Initial log-std of the continuous actor (learned, state-independent)."""
     rollout_actor: str = spec("torch", choices=ROLLOUT_ACTORS)
     """On-policy algorithms: what acts during rollouts. ``torch``: the actor-critic's own
-    ``act``; ``numpy``: its two actors in numpy (``chpo_core.numpy_actor``, the same
+    ``act``; ``numpy``: its two actors in numpy (``chpo_core.actor.NumpyActor``, the same
     distribution, other floats and draws; ~3x cheaper per call at a few envs, the ROS policy
     node's fast path). Headless and ROS runs with the same value give the same policy."""
     cost_gae_lambda: float | None = spec(None, low=0, high=1)

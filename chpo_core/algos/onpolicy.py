@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from chpo_core.actor import NumpyActor, sample_rng
 from chpo_core.algos.base import start_run
 from chpo_core.algos.episodes import EpisodeTally, RecentEpisodes, episode_columns, switch_columns
 from chpo_core.buffers import RolloutBatch, RolloutBuffer
@@ -51,7 +52,6 @@ from chpo_core.config import TrainConfig
 from chpo_core.constraint import Branch, EpisodicCostEstimator, cost_columns
 from chpo_core.losses import approx_kl, clip_fraction, clipped_surrogate_loss, normalize, value_loss
 from chpo_core.networks import CONTINUOUS_ACTOR
-from chpo_core.numpy_actor import NumpyActor, sample_rng
 from chpo_core.policy import HybridActorCritic, PolicyOutput
 
 REWARD_UPDATE = Branch(False, -1)
