@@ -298,6 +298,18 @@ def test_a_learner_restarted_live_continues_the_run_bit_for_bit(context, tmp_pat
         assert s.core.stats.fallbacks == 0
 
 
+def _stalling_graph(context, tmp_path, train: dict, namespaces: list[str]) -> tuple:
+    """An executor running a training graph whose learner reports a stall after 1 s, and
+    its nodes ``[learner, recorder, policy, *sims]``."""
+    executor = make_executor("single", context)
+    learner, recorder, policy, sims = training_nodes(context, tmp_path / "run", train,
+                                                     namespaces, learner={"stall_timeout": 1.0})
+    nodes = [learner, recorder, policy, *sims]
+    for node in nodes:
+        executor.add_node(node)
+    return executor, nodes
+
+
 def _replace_node(executor, nodes: list, old, make_new):
     """``old`` vanishes (no last message: as after a SIGKILL) and ``make_new()`` starts half a
     second later (a restart takes at least that); returns the new node."""
@@ -322,12 +334,8 @@ def test_a_policy_or_sim_restarted_live_rejoins_and_nothing_is_lost(context, tmp
     num_envs = 2
     train = tiny(num_envs, epochs=4)
     namespaces = [f"/env_{i}" for i in range(num_envs)]
-    executor = make_executor("single", context)
-    learner, recorder, policy, sims = training_nodes(context, tmp_path / "run", train,
-                                                     namespaces, learner={"stall_timeout": 1.0})
-    nodes = [learner, recorder, policy, *sims]
-    for node in nodes:
-        executor.add_node(node)
+    executor, nodes = _stalling_graph(context, tmp_path, train, namespaces)
+    learner, recorder, policy, *sims = nodes
     steps_of_gone = 0
     try:
         assert spin_until(executor, lambda: learner.algo.epoch == 1, 60.0)
@@ -374,12 +382,8 @@ def test_a_recorder_restarted_live_rejoins_and_the_epoch_completes(context, tmp_
     num_envs = 2
     train = tiny(num_envs, epochs=3)
     namespaces = [f"/env_{i}" for i in range(num_envs)]
-    executor = make_executor("single", context)
-    learner, recorder, policy, sims = training_nodes(context, tmp_path / "run", train,
-                                                     namespaces, learner={"stall_timeout": 1.0})
-    nodes = [learner, recorder, policy, *sims]
-    for node in nodes:
-        executor.add_node(node)
+    executor, nodes = _stalling_graph(context, tmp_path, train, namespaces)
+    learner, recorder, policy, *sims = nodes
     try:
         assert spin_until(executor, lambda: learner.algo.epoch == 1, 60.0)
         assert spin_until(executor, lambda: min(learner.assembler.counts()) >= 8, 30.0)
