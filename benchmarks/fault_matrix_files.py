@@ -433,7 +433,9 @@ def config_areas(tmp: Path) -> None:
     typed = [(f, v) for f in scalar_fields(int) for v in ("3", 2.5, True)]
     typed += [(f, v) for f in scalar_fields(float) for v in ("0.1", True, 1j)]
     typed += [(f, v) for f in scalar_fields(bool) for v in (1, "yes")]
-    typed += [(f, v) for f in scalar_fields(str) for v in (3, None)]
+    # None is a value only of the optional fields (``str | None``: the task's default)
+    typed += [(f, v) for f in scalar_fields(str) for v in (3, None)
+              if v is not None or typing.get_type_hints(TrainConfig)[f] is str]
     typed += [("cost_limits", v) for v in ("1.0", (1j,), (math.nan,), ())]
     for field, value in typed:
         try:
