@@ -64,12 +64,13 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
 
+from chpo_core.tasks import make_task  # noqa: E402
 from chpo_ros.messages import conversions as cv  # noqa: E402
 from chpo_ros.messages import topics as itf  # noqa: E402
 from chpo_ros.messages.wire import encode_action, encode_observation, encode_transition  # noqa: E402
 from chpo_ros.nodes.learner_node import LearnerNode  # noqa: E402
 from chpo_ros.nodes.policy_node import PolicyNode  # noqa: E402
-from chpo_ros.nodes.recorder_node import INPUT_QOS, RecorderNode  # noqa: E402
+from chpo_ros.nodes.recorder_node import RecorderNode  # noqa: E402
 from chpo_ros.nodes.runtime import make_executor  # noqa: E402
 from sim_nodes.sim_node import SimNode  # noqa: E402
 
@@ -77,6 +78,8 @@ NS, ENV = "/env_0", "env_0"
 TRAIN = {"task": "moving", "seed": 1, "rollout_steps": 64, "update_epochs": 1,
          "minibatch_size": 64, "torch_threads": 1, "total_steps": 10**9}
 FLOOD = 10_000
+D = make_task(TRAIN["task"]).spec.obs_dim
+"""The observation size of the graph's task (its default configuration)."""
 STUCK_MARGIN = 10
 """Steps behind the recorder's stream after which a step still waiting counts as lost (its
 action reader may lag its observation reader by a few steps for a moment)."""
@@ -167,7 +170,7 @@ class Graph:
 
     def obs(self, **changes: Any) -> int:
         e, k = self.current()
-        data = cv.ObservationData(e, k, np.zeros(18, np.float32), 0.5, np.zeros(1),
+        data = cv.ObservationData(e, k, np.zeros(D, np.float32), 0.5, np.zeros(1),
                                   frame_id=ENV)._replace(**changes)
         self.obs_pub.publish(encode_observation(data))
         return 1
@@ -201,9 +204,9 @@ class Graph:
     def transition(self, **changes: Any) -> int:
         e, k = self.current()
         data = cv.TransitionData(
-            0, e, k, np.zeros(18, np.float32), 1, np.zeros(2, np.float32), -1.0, -1.0,
+            0, e, k, np.zeros(D, np.float32), 1, np.zeros(2, np.float32), -1.0, -1.0,
             self.learner.assembler.version, cv.SOURCE_POLICY, 0.5, np.zeros(1),
-            np.zeros(18, np.float32), False, False, frame_id=ENV)._replace(**changes)
+            np.zeros(D, np.float32), False, False, frame_id=ENV)._replace(**changes)
         self.tr_pub.publish(encode_transition(data))
         return 1
 
@@ -231,12 +234,12 @@ class Case:
 
 NAN, INF = float("nan"), float("inf")
 CASES = [
-    Case("observation", "wrong length (7 of 18)", lambda g: g.obs(obs=np.zeros(7, np.float32)),
+    Case("observation", f"wrong length (7 of {D})", lambda g: g.obs(obs=np.zeros(7, np.float32)),
          [("policy:obs_length",), ("recorder:obs_length",)]),
-    Case("observation", "NaN", lambda g: g.obs(obs=np.full(18, NAN, np.float32)),
+    Case("observation", "NaN", lambda g: g.obs(obs=np.full(D, NAN, np.float32)),
          [("policy:obs_nonfinite",), ("recorder:obs_nonfinite",)]),
     Case("observation", "inf (a LaserScan's no-echo)",
-         lambda g: g.obs(obs=np.r_[np.zeros(17), INF].astype(np.float32)),
+         lambda g: g.obs(obs=np.r_[np.zeros(D - 1), INF].astype(np.float32)),
          [("policy:obs_nonfinite",), ("recorder:obs_nonfinite",)]),
     Case("observation", "negative cost", lambda g: g.obs(costs=np.array([-0.5])),
          [("policy:cost_negative",), ("recorder:cost_negative",)]),
@@ -261,7 +264,7 @@ CASES = [
          [("sim_stale",), ("duplicates", "unpaired_actions")]),
     Case("spec", "TaskSpec with another obs_dim", Graph.spec,
          [("policy:spec_mismatch",), ("recorder:spec_mismatch",), ("learner:spec_mismatch",)]),
-    Case("transition", "NaN obs", lambda g: g.transition(obs=np.full(18, NAN, np.float32)),
+    Case("transition", "NaN obs", lambda g: g.transition(obs=np.full(D, NAN, np.float32)),
          [("learner:obs_nonfinite",)]),
     Case("transition", "wrong obs length", lambda g: g.transition(obs=np.zeros(5, np.float32),
                                                                   next_obs=np.zeros(5)),
@@ -315,10 +318,15 @@ def flood_case(g: Graph, progress: int) -> dict[str, Any]:
     end = g.snapshot()
     sim_saw = grew(before, mid, "sim_wrong_ids", "sim_stale")
     recorder_saw = grew(before, mid, "waiting_ahead", "unpaired_actions")
-    ok = g.alive() and continues and lost == 0
+    fallbacks = grew(before, end, "sim_fallbacks")
+    # handled: nothing exited or was lost, the flood cost no valid step, and every one of its
+    # messages was seen and counted by both nodes that subscribe actions (none vanished in a
+    # queue, where nobody would count it)
+    ok = (g.alive() and continues and lost == 0 and fallbacks == 0
+          and sim_saw == sent and recorder_saw == sent)
     return {"area": "action", "fault": f"flood of {sent:,} future-id actions in 1 s",
             "tried": sent, "handled": sent if ok else 0, "lost": lost, "continues": continues,
-            "fallbacks": grew(before, end, "sim_fallbacks"), "sim_saw": sim_saw,
+            "fallbacks": fallbacks, "sim_saw": sim_saw,
             "recorder_saw": recorder_saw}
 
 
@@ -348,13 +356,14 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace, g: Graph) -> st
         "steps the sim applied during the case (a rejected action with the pending ids is one, by "
         "contract). *Sim saw* / *recorder saw*: injected actions those nodes counted as "
         "stale / wrong ids, or as unpaired / waiting.", "",
-        "The flood counts as handled when no node exited, the pairing continued and no real "
-        "transition was lost. Every flood message a node received was counted (sim saw, "
-        "recorder saw); the others were dropped by the readers' bounded DDS queues (the "
-        f"sim's action queue holds {itf.CONTROL.depth}, the recorder's "
-        f"{INPUT_QOS.depth:,}) before any node saw them, which "
-        "rmw does not count, and a real action dropped there costs one fallback step (the "
-        "flood's *fallbacks*).", "",
+        "The flood counts as handled when no node exited, the pairing continued, no real "
+        "transition was lost, it cost no valid step (0 fallbacks) and both nodes that "
+        "subscribe actions saw and counted every one of its messages (sim saw = recorder saw "
+        "= tried). What makes the last two hold is the depth of the subscriptions' queues "
+        f"(chpo_ros.messages.topics.INPUTS: {itf.INPUTS.depth:,}): a queue that overflows "
+        "drops its oldest message without any count (rmw raises no message-lost event for "
+        "it), so the flood waits in the queue and is rejected message by message, and the "
+        "real action behind it still arrives within the sim's timeout.", "",
         "| area | fault | tried | handled | lost | fallbacks | sim saw | recorder saw |",
         "|---|---|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
@@ -371,7 +380,10 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace, g: Graph) -> st
               f"recorder {g.recorder.envs[NS].rejections.as_dict()}, learner "
               f"{g.learner.assembler.rejections[0].as_dict()}, sim "
               f"{g.sim.core.stats.rejections}. The sim took {steps:,} steps, the recorder "
-              f"recorded {recorded:,} transitions (the difference: steps in flight).", ""]
+              f"recorded {recorded:,} transitions (the difference: steps in flight).", "",
+              "Second publishers logged (the injector's, chpo_ros.logic.senders): sim "
+              f"{g.sim.senders.extra}, policy {g.policy.senders.extra}, recorder "
+              f"{g.recorder.senders.extra}.", ""]
     return "\n".join(lines)
 
 
@@ -413,6 +425,8 @@ def main() -> int:
     ap.add_argument("--progress", type=int, default=20,
                     help="transitions the graph must make after each fault")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    ap.add_argument("--flood-only", action="store_true",
+                    help="run only the flood (a quick check; the report is not written)")
     args = ap.parse_args()
     if args.repeat < 1 or args.progress < 1:
         ap.error("--repeat and --progress must be >= 1")
@@ -424,7 +438,7 @@ def main() -> int:
                 print("the graph did not start (no transitions)", file=sys.stderr)
                 return 2
             rows = []
-            for case in CASES:
+            for case in [] if args.flood_only else CASES:
                 runs = [run_case(g, case, args.progress) for _ in range(args.repeat)]
                 rows.append({**runs[0], **{key: sum(r[key] for r in runs) for key in (
                     "tried", "handled", "lost", "fallbacks", "sim_saw", "recorder_saw")}})
@@ -439,8 +453,9 @@ def main() -> int:
             in_flight = g.sim.core.stats.steps - g.recorder.sequence
         finally:
             g.close()
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "fault_matrix_nodes.md").write_text(text)
+    if not args.flood_only:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "fault_matrix_nodes.md").write_text(text)
     print(text)
     return 0 if all(r["tried"] == r["handled"] for r in rows) and in_flight <= 2 else 1
 

@@ -141,8 +141,9 @@ class EnvServerNode(ChpoNode):
         # raw: the callback gets the serialised sample, decoded by chpo_ros.messages.wire (no
         # message objects on the per-step path; docs/ros.md, "Lockstep speed")
         self.action_sub = self.create_subscription(
-            HybridAction, itf.ACTION, self._on_action, itf.CONTROL,
+            HybridAction, itf.ACTION, self._on_action, itf.INPUTS,
             qos_overriding_options=itf.QOS_OVERRIDES, raw=True)
+        self.watch_senders(itf.ACTION)
         self.reset_srv = self.create_service(ResetTask, itf.RESET_SERVICE, self._on_reset)
         self.spec_pub.publish(build_task_spec(spec, self._now_ns()))
 

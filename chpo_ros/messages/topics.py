@@ -30,8 +30,21 @@ CONTROL = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
-"""Observation and HybridAction: reliable (lockstep loses no step), volatile (no stale
-observation is ever answered from a cache), shallow (a lockstep sim has one in flight)."""
+"""Observation and HybridAction publishers: reliable (lockstep loses no step), volatile (no
+stale observation is ever answered from a cache), shallow (a lockstep sim has one in flight)."""
+
+INPUTS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=20_000, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+"""Observation and HybridAction *subscriptions*: CONTROL, but deep. A burst (a flood of
+10,000 stray actions in one second: benchmarks/fault_matrix_nodes.py) then waits in the
+queue and every message of it is checked and counted by the node, instead of pushing the
+one real message out of a queue of 10. A KEEP_LAST queue that overflows drops its oldest
+message without counting it anywhere (Fast DDS 2.14 raises no message-lost event for it,
+docs/robot_bridge.md, "Floods"), so the depth is what keeps drops countable: at most one
+message in flight per env in lockstep, one per period in real time, so 20,000 is only
+reached by a sender that is not ours. Reader depth does not have to match the publisher's."""
 
 TRANSITIONS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=10_000, reliability=ReliabilityPolicy.RELIABLE,

@@ -236,8 +236,9 @@ class PolicyNode(ChpoNode):
                 self._on_obs(env, msg)
 
             self.create_subscription(Observation, prefix + itf.OBSERVATION, on_obs,
-                                     itf.CONTROL, qos_overriding_options=itf.QOS_OVERRIDES,
+                                     itf.INPUTS, qos_overriding_options=itf.QOS_OVERRIDES,
                                      raw=True)
+            self.watch_senders(prefix + itf.OBSERVATION)
             self.envs.append(env)
         self._told_waiting = False
         self.rejected_updates: list[str] = []

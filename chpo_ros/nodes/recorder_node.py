@@ -32,7 +32,6 @@ from typing import Any
 
 from chpo_msgs.msg import HybridAction, Observation, Transition
 from chpo_msgs.msg import TaskSpec as TaskSpecMsg
-from rclpy.qos import QoSProfile
 
 from chpo_ros.logic.pairing import TransitionJoiner
 from chpo_ros.logic.validation import (
@@ -55,10 +54,6 @@ DRAIN_QUIET_S = 0.3
 """On stop, keep recording until no message came for this long ..."""
 DRAIN_MAX_S = 5.0
 """... or this long at most."""
-# Deeper than the sims' publishers: the recorder may lag a burst (a flood of 10,000 stray
-# actions in one second: benchmarks/fault_matrix_nodes.py) without losing a real message.
-INPUT_QOS = QoSProfile(history=itf.CONTROL.history, depth=20_000,
-                       reliability=itf.CONTROL.reliability, durability=itf.CONTROL.durability)
 
 
 @dataclass(frozen=True)
@@ -207,12 +202,14 @@ class RecorderNode(ChpoNode):
 
         env.subscriptions += [
             self.create_subscription(Observation, self._topic(ns, itf.OBSERVATION), on_obs,
-                                     INPUT_QOS, qos_overriding_options=itf.QOS_OVERRIDES,
+                                     itf.INPUTS, qos_overriding_options=itf.QOS_OVERRIDES,
                                      raw=True),
             self.create_subscription(HybridAction, self._topic(ns, itf.ACTION), on_act,
-                                     INPUT_QOS, qos_overriding_options=itf.QOS_OVERRIDES,
+                                     itf.INPUTS, qos_overriding_options=itf.QOS_OVERRIDES,
                                      raw=True),
         ]
+        self.watch_senders(self._topic(ns, itf.OBSERVATION))
+        self.watch_senders(self._topic(ns, itf.ACTION))
         self.get_logger().info(f"[{env.name}] recording {spec.task_name!r}")
 
     def _reject(self, env: _Env, problem: Problem, what: str,

@@ -32,6 +32,8 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
+from chpo_ros.logic.senders import Sender, SenderWatch, gid_hex
+
 EXECUTORS = ("single", "events")
 DEFAULT_EXECUTOR = "events"
 """Every node's default: rclpy's EventsExecutor (C++ dispatch; about 40 % less CPU per message
@@ -47,6 +49,9 @@ Longer than Fast DDS's default heartbeat period (3 s; chpo-launch's profile make
 a sample lost on the way (a full shared-memory queue under load) is only repaired after the
 next heartbeat, and a writer that exits before that loses it for good. (A bag once missed
 its last 9 steps; the cause was not found, this is one candidate.)"""
+SENDER_CHECK_PERIOD_S = 2.0
+"""How often a node polls the publishers of its single-sender topics (a graph query, no
+message; chpo_ros.logic.senders)."""
 
 
 class ChpoNode(Node):
@@ -63,6 +68,24 @@ class ChpoNode(Node):
             description=f"Executor used by this node's process, one of {list(EXECUTORS)}.",
             type=ParameterType.PARAMETER_STRING, read_only=True)
         self.declare_parameter("executor", DEFAULT_EXECUTOR, desc)
+        self.senders = SenderWatch()
+        """Publishers of the topics this node expects one sender on (``watch_senders``)."""
+        self._sender_timer: Any = None
+
+    def watch_senders(self, topic: str) -> None:
+        """Poll the publishers of ``topic`` (it must have one) and log a second one."""
+        self.senders.watch(self.resolve_topic_name(topic))
+        if self._sender_timer is None:
+            self._sender_timer = self.create_timer(SENDER_CHECK_PERIOD_S, self.check_senders)
+
+    def check_senders(self) -> None:
+        for topic in list(self.senders.last):
+            found = [Sender(f"{info.node_namespace.rstrip('/')}/{info.node_name}",
+                            gid_hex(info.endpoint_gid))
+                     for info in self.get_publishers_info_by_topic(topic)]
+            line = self.senders.update(topic, found)
+            if line is not None:
+                self.get_logger().warning(line)
 
     @property
     def finished(self) -> bool:
