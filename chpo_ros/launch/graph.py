@@ -25,6 +25,11 @@ YAML example (all keys optional except ``nodes``)::
         params: {bag_path: runs/bags/demo}
       - executable: chpo-sim
         params: {task: moving, seed: 0, max_episodes: 1}   # env i gets seed + i
+      - name: bridge                       # your robot bridge (docs/robot_bridge.md)
+        cmd: [python, -m, my_robot.bridge]
+        is_env: true                       # one per env; gets the start-up gates
+        publishes: [task_spec, observation]
+        subscribes: [action]
       - name: responder
         cmd: [python, tests/ros/responder.py]
         class: tests/ros/responder.py:ResponderNode         # for --composed
@@ -118,6 +123,9 @@ class NodeSpec:
     subscribes: list[str] | None = None
     offset_params: list[str] | None = None
     stop_last: bool | None = None
+    is_env: bool | None = None
+    """Serves an env (a sim or a robot bridge): it gets the start-up gate parameters
+    ``wait_for_subscribers`` / ``wait_for_action_publishers``. Implies ``per_env``."""
     required: bool = True
     """If it exits before the graph stops (and is not in ``exit_on``), everything stops."""
 
@@ -133,7 +141,9 @@ class NodeSpec:
             self,
             name=self.name or kind.default_name,
             node_class=self.node_class or kind.node_class,
-            per_env=kind.per_env if self.per_env is None else self.per_env,
+            per_env=(kind.per_env if self.per_env is None else self.per_env) or bool(
+                self.is_env),
+            is_env=kind.is_env if self.is_env is None else self.is_env,
             env_aware=kind.env_aware if self.env_aware is None else self.env_aware,
             publishes=list(kind.publishes if self.publishes is None else self.publishes),
             subscribes=list(kind.subscribes if self.subscribes is None else self.subscribes),
@@ -197,14 +207,13 @@ class GraphSpec:
         envs = self.env_namespaces
         out = []
         for spec in self.nodes:
-            kind = spec.kind()
             if spec.per_env:
                 for i, ns in enumerate(envs):
                     params = dict(spec.params)
                     for name in spec.offset_params or ():
                         if name in params and isinstance(params[name], int) and params[name] >= 0:
                             params[name] += i
-                    if kind.is_env:
+                    if spec.is_env:
                         params.setdefault("wait_for_subscribers",
                                           self._count(ns, OBSERVATION, "subscribes"))
                         params.setdefault("wait_for_action_publishers",

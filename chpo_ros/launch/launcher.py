@@ -120,7 +120,7 @@ class Monitor:
         self.node = rclpy.create_node("chpo_launch_monitor", context=context,
                                       start_parameter_services=False)
         self.specs: dict[str, Any] = {}
-        env_nodes = [i for i in instances if i.spec.kind().is_env or (TASK_SPEC in
+        env_nodes = [i for i in instances if i.spec.is_env or (TASK_SPEC in
                      (i.spec.publishes or []) and i.spec.per_env)]
         self.spec_envs = sorted({ns for i in env_nodes for ns in i.envs})
         for ns in self.spec_envs:

@@ -84,6 +84,22 @@ def test_graph_expansion_is_data_driven() -> None:
         load_graph({"nodes": [{"executable": "chpo-sim", "parms": {}}]})
 
 
+def test_a_custom_bridge_declared_is_env_gets_the_start_up_gates() -> None:
+    """A robot bridge started from ``cmd`` waits like chpo-sim does when it says is_env."""
+    graph = load_graph({"num_envs": 2, "nodes": [
+        {"name": "bridge", "cmd": ["python", "-m", "my_robot.bridge"], "is_env": True,
+         "publishes": ["task_spec", "observation"], "subscribes": ["action"],
+         "offset_params": ["seed"], "params": {"seed": 3}},
+        {"executable": "chpo-recorder"}, {"executable": "chpo-policy"}]})
+    insts = {i.fqn: i for i in graph.instances()}
+    bridge = insts["/env_1/bridge"].params
+    assert bridge["wait_for_subscribers"] == 2 and bridge["wait_for_action_publishers"] == 1
+    assert bridge["seed"] == 4
+    plain = load_graph({"nodes": [{"name": "bridge", "cmd": ["python", "-m", "x"],
+                                   "per_env": True}]}).instances()[0].params
+    assert "wait_for_subscribers" not in plain  # no is_env: no gates
+
+
 def test_shipped_training_and_evaluation_graphs_load() -> None:
     from chpo_core.config import TrainConfig
     from chpo_ros.launch.graph import training_graph
