@@ -46,6 +46,7 @@ from itertools import pairwise
 from typing import Any, NamedTuple
 
 from chpo_core.tasks import TASK_NAMES
+from chpo_core.tasks.spec_task import FROM_SPEC
 from chpo_core.tasks.zones import COST_MODES, LAYOUTS
 
 ALGOS = ("chpo", "hpo", "hppo-lag", "paddpg-lag", "pdqn-rco")
@@ -79,6 +80,10 @@ TASK_DEFAULTS: dict[str, dict[str, Any]] = {
     "hardmove": {"minibatch_size": 64, "total_steps": 300_000, "num_envs": 16,
                  "rollout_steps": 200},
     "parking": {"minibatch_size": 64, "total_steps": 300_000, "num_envs": 16,
+                "rollout_steps": 200},
+    # A robot's task (its shape from the TaskSpec): HardMove's / Parking's rollout shape, with
+    # one env per robot; give rollout_steps and total_steps for your robot.
+    FROM_SPEC: {"minibatch_size": 64, "total_steps": 100_000, "num_envs": 1,
                 "rollout_steps": 200},
 }
 
@@ -249,8 +254,9 @@ class CommonConfig:
     """Read by every algorithm: the task, the limits, the seed, the budget and the rollout shape,
     the discount, the episodic cost estimate, threads, checkpoints and evaluation."""
 
-    task: str = spec("moving", choices=TASK_NAMES)
-    """Task name: moving, sliding, hardmove or parking."""
+    task: str = spec("moving", choices=(*TASK_NAMES, FROM_SPEC))
+    """Task name: moving, sliding, hardmove or parking; from_spec: a robot's, whose shape the
+    policy and learner nodes take from its TaskSpec (docs/robot_bridge.md)."""
     num_zones: int | None = None
     """Danger zones (Moving, Sliding, HardMove); 0 is the reference task (None: the task's
     default, 8 on Moving/Sliding, 12 on HardMove)."""
@@ -537,7 +543,7 @@ class TrainConfig(OffPolicyConfig, LagrangeConfig, SwitchConfig, OnPolicyConfig,
 
     def task_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :func:`chpo_core.tasks.make_task` for this run's task."""
-        if self.task == "parking":
+        if self.task in ("parking", FROM_SPEC):
             return {}
         kwargs: dict[str, Any] = {"zone_layout": self.zone_layout}
         if self.num_zones is not None:  # else the task class's default
@@ -587,6 +593,12 @@ def _check_common(cfg: TrainConfig) -> None:
     if cfg.speed_limit is not None and cfg.task not in ("moving", "sliding"):
         raise ValueError(f"speed_limit applies to moving and sliding only, got task "
                          f"{cfg.task!r}")
+    if cfg.task == FROM_SPEC:
+        for name in ("num_zones", "cost_mode"):
+            if getattr(cfg, name) is not None:
+                raise ValueError(f"{name} applies to the built-in tasks, got {name}="
+                                 f"{getattr(cfg, name)!r} with task {FROM_SPEC!r}")
+        return
     # The task's own checks (num_zones, cost_mode, zone_layout, num_actuators) now, not when
     # training starts.
     from chpo_core.tasks import make_task
@@ -621,6 +633,8 @@ def task_field_defaults(config: TrainConfig) -> dict[str, Any]:
     a resolved config, and its ``config.json``, names the zones and cost it trained on)."""
     from chpo_core.tasks import TASKS
 
+    if config.task == FROM_SPEC:
+        return {}
     cls = TASKS[config.task]
     defaults = {f.name: f.default for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     return {name: defaults[name] for name in ("num_zones", "cost_mode")

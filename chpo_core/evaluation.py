@@ -73,6 +73,7 @@ def evaluate_run(run: str | Path, episodes: int = 40, seed: int = 1, stochastic:
     from chpo_core.checkpoint import CheckpointError, load_checkpoint
     from chpo_core.config import TrainConfig
     from chpo_core.tasks import make_task
+    from chpo_core.tasks.spec_task import FROM_SPEC, RECORD_KEY, check_record
 
     path = Path(run) / "checkpoint.pt"
     state = load_checkpoint(path)
@@ -84,7 +85,16 @@ def evaluate_run(run: str | Path, episodes: int = 40, seed: int = 1, stochastic:
     except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as err:
         raise CheckpointError(str(path), f"does not make a policy: {type(err).__name__}: "
                                          f"{' '.join(str(err).split())[:300]}") from None
+    if config.task == FROM_SPEC:
+        name = state.get(RECORD_KEY, {}).get("name", "?")
+        raise CheckpointError(str(path), f"was trained on the TaskSpec of robot {name!r}, "
+                                         "which has no simulated task to evaluate on; "
+                                         "evaluate it through the nodes (docs/robot_bridge.md)")
     task = make_task(config.task, **config.task_kwargs())
+    try:
+        check_record(state, task)
+    except ValueError as err:
+        raise CheckpointError(str(path), str(err)) from None
     summary, batch = evaluate(model, task, episodes, seed=seed,
                               stochastic=stochastic, cost_limits=config.cost_limits,
                               record=record)

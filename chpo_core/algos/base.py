@@ -30,6 +30,7 @@ import torch
 from chpo_core.algos.episodes import train_seeds
 from chpo_core.config import TrainConfig
 from chpo_core.tasks import HybridTask, HybridVectorEnv, make_task
+from chpo_core.tasks.spec_task import FROM_SPEC, SpecTask
 
 
 class ActionBatch(Protocol):
@@ -73,22 +74,31 @@ class Algorithm(Protocol):
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
 
 
-def start_run(cfg: TrainConfig) -> tuple[HybridTask[Any], np.ndarray, HybridVectorEnv[Any],
-                                         np.ndarray]:
+def start_run(cfg: TrainConfig, task: HybridTask[Any] | None = None
+              ) -> tuple[HybridTask[Any], np.ndarray, HybridVectorEnv[Any] | None,
+                         np.ndarray | None]:
     """Set torch's threads and seed, then build the task, its cost limits (one per cost
     signal; ``ValueError`` naming ``cost_limits`` otherwise) and the ``num_envs`` training
     envs reset with :func:`~chpo_core.algos.episodes.train_seeds`.
 
-    ``cfg`` is resolved. Returns ``(task, cost_limits, env, obs)``.
+    ``cfg`` is resolved. ``task`` replaces ``make_task(cfg.task)``: a
+    :class:`~chpo_core.tasks.spec_task.SpecTask` (a robot's shape, no dynamics) gets no envs,
+    its steps come from the ROS nodes. Returns ``(task, cost_limits, env, obs)``.
     """
     assert cfg.num_envs is not None  # resolved
+    if task is None and cfg.task == FROM_SPEC:
+        raise ValueError(f"task {FROM_SPEC!r} takes its shape from a robot's TaskSpec: train "
+                         "it through the ROS nodes (chpo-learner, docs/robot_bridge.md)")
     torch.set_num_threads(cfg.torch_threads)
     torch.manual_seed(cfg.seed)
-    task: HybridTask[Any] = make_task(cfg.task, **cfg.task_kwargs())
+    if task is None:
+        task = make_task(cfg.task, **cfg.task_kwargs())
     spec = task.spec
     if len(cfg.cost_limits) != spec.num_costs:
         raise ValueError(f"cost_limits must have one entry per cost signal {spec.cost_names}, "
                          f"got {list(cfg.cost_limits)}")
+    if isinstance(task, SpecTask):
+        return task, np.asarray(cfg.cost_limits), None, None
     env = HybridVectorEnv(task, num_envs=cfg.num_envs)
     obs, _ = env.reset(seed=train_seeds(cfg.seed, cfg.num_envs))
     return task, np.asarray(cfg.cost_limits), env, obs

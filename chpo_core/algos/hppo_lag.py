@@ -26,6 +26,7 @@ from chpo_core.buffers import RolloutBatch
 from chpo_core.config import TrainConfig
 from chpo_core.constraint import Branch
 from chpo_core.lagrange import make_multiplier, multiplier_columns
+from chpo_core.tasks import HybridTask
 
 LAGRANGIAN = Branch(False, -1)
 """Every HPPO-Lag update optimises the penalised objective (logged as ``lagrangian``)."""
@@ -34,8 +35,8 @@ LAGRANGIAN = Branch(False, -1)
 class HPPOLag(OnPolicyAlgorithm):
     """Hybrid PPO-Lagrangian; see the module docstring."""
 
-    def __init__(self, config: TrainConfig):
-        super().__init__(config)
+    def __init__(self, config: TrainConfig, task: HybridTask[Any] | None = None):
+        super().__init__(config, task)
         self.multiplier = make_multiplier(self.config, len(self.cost_limits))
 
     def choose_branch(self, mean_cost: np.ndarray) -> Branch:

@@ -176,7 +176,9 @@ class OffPolicyAlgorithm:
     def __init__(self, config: TrainConfig):
         self.config = cfg = config.resolved()
         self.hyper = OffPolicyHyper.from_config(cfg)
-        self.task, self.cost_limits, self.env, self.obs = start_run(cfg)
+        self.task, self.cost_limits, env, obs = start_run(cfg)
+        assert env is not None and obs is not None  # a built-in task: start_run made its envs
+        self.env, self.obs = env, obs
         spec = self.task.spec
         self.explore_rng = np.random.default_rng([cfg.seed, 1])
         self.replay_rng = np.random.default_rng([cfg.seed, 2])

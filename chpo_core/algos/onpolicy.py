@@ -53,6 +53,8 @@ from chpo_core.constraint import Branch, EpisodicCostEstimator, cost_columns
 from chpo_core.losses import approx_kl, clip_fraction, clipped_surrogate_loss, normalize, value_loss
 from chpo_core.networks import CONTINUOUS_ACTOR
 from chpo_core.policy import HybridActorCritic, PolicyOutput
+from chpo_core.tasks import HybridTask
+from chpo_core.tasks.spec_task import RECORD_KEY, check_record, task_record
 
 REWARD_UPDATE = Branch(False, -1)
 """The objective of an epoch that maximises the reward surrogate (Eq. 12)."""
@@ -86,9 +88,11 @@ class PolicyStep:
 class OnPolicyAlgorithm:
     """The on-policy epoch loop on one task; a method adds its hooks (module docstring)."""
 
-    def __init__(self, config: TrainConfig):
+    def __init__(self, config: TrainConfig, task: HybridTask[Any] | None = None):
         self.config = cfg = config.resolved()
-        self.task, self.cost_limits, self.env, self.obs = start_run(cfg)
+        # ``task``: a robot's SpecTask (chpo_core.tasks.spec_task); then there are no envs and
+        # the rollouts come from the ROS learner through record_step / finish_rollout.
+        self.task, self.cost_limits, self.env, self.obs = start_run(cfg, task)
         spec = self.task.spec
         assert cfg.num_envs is not None and cfg.rollout_steps is not None  # resolved
         self.num_envs, self.rollout_steps = cfg.num_envs, cfg.rollout_steps
@@ -148,6 +152,9 @@ class OnPolicyAlgorithm:
 
     def collect_rollout(self) -> tuple[RolloutBatch, dict[str, Any]]:
         """Run the current policy for one epoch; returns the batch and episode statistics."""
+        if self.env is None or self.obs is None:
+            raise ValueError(f"task {self.task.spec.name!r} has no envs (built from a TaskSpec): "
+                             "its rollouts come from the ROS learner (record_step)")
         episodes = EpisodeTally()
         if self.numpy_actor is not None:
             self.numpy_actor.refresh()  # the weights and normaliser of this epoch's policy
@@ -349,7 +356,9 @@ class OnPolicyAlgorithm:
             "counters": {"global_step": self.global_step, "epoch": self.epoch,
                          "cost_updates": self.cost_updates,
                          "last_cost_update": self.last_cost_update},
-            "env": env_state_dict(self.env, self.obs),
+            "env": ({} if self.env is None or self.obs is None
+                    else env_state_dict(self.env, self.obs)),
+            RECORD_KEY: task_record(self.task),
             "rng": {"sample": self.sample_generator.get_state(),
                     "numpy_sample": self.numpy_sample_rng.bit_generator.state,
                     "shuffle": self.shuffle_rng.bit_generator.state,
@@ -359,6 +368,7 @@ class OnPolicyAlgorithm:
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        check_record(state, self.task)  # before anything changes; older checkpoints pass
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         counters = state["counters"]
@@ -366,7 +376,9 @@ class OnPolicyAlgorithm:
         self.epoch = counters["epoch"]
         self.cost_updates = counters["cost_updates"]
         self.last_cost_update = bool(counters.get("last_cost_update", False))
-        self.obs = load_env_state(self.env, state["env"])
+        if self.env is not None:
+            assert self.obs is not None
+            self.obs = load_env_state(self.env, state["env"])
         self.sample_generator.set_state(state["rng"]["sample"])
         self.shuffle_rng.bit_generator.state = state["rng"]["shuffle"]
         if "numpy_sample" in state["rng"]:  # absent from checkpoints before rollout_actor
