@@ -83,15 +83,19 @@ def task_record(task: HybridTask[Any]) -> dict[str, Any]:
     """The task's shape and bounds as plain values (``torch.load(weights_only=True)`` safe):
     what a checkpoint stores under :data:`RECORD_KEY`. Built-in tasks have bounds
     ``[-1, 1]``."""
-    spec = task.spec
-    p = spec.num_params
-    low = getattr(task, "param_low", (-UNIT_BOUND,) * p)
-    high = getattr(task, "param_high", (UNIT_BOUND,) * p)
+    p = task.spec.num_params
+    return spec_record(task.spec, getattr(task, "param_low", (-UNIT_BOUND,) * p),
+                       getattr(task, "param_high", (UNIT_BOUND,) * p))
+
+
+def spec_record(spec: TaskSpec, param_low: Any, param_high: Any) -> dict[str, Any]:
+    """:func:`task_record` of a spec and its parameter bounds (any bounds: a record is also
+    what a TaskSpec is compared by)."""
     return {
         "name": spec.name, "obs_dim": int(spec.obs_dim),
-        "num_discrete": int(spec.num_discrete), "num_params": int(p),
+        "num_discrete": int(spec.num_discrete), "num_params": int(spec.num_params),
         "param_mask": np.asarray(spec.param_mask, dtype=bool).tolist(),
-        "param_low": _floats(low), "param_high": _floats(high),
+        "param_low": _floats(param_low), "param_high": _floats(param_high),
         "cost_names": list(spec.cost_names),
         "obs_low": _floats(spec.obs_low), "obs_high": _floats(spec.obs_high),
         "fallback_discrete": int(spec.fallback_discrete),
@@ -169,4 +173,4 @@ def check_record(state: dict[str, Any], task: HybridTask[Any], what: str = "chec
 
 
 __all__ = ["FROM_SPEC", "NETWORK_FIELDS", "RECORD_KEY", "SpecTask", "check_record",
-           "record_mismatches", "spec_task", "task_from_record", "task_record"]
+           "record_mismatches", "spec_record", "spec_task", "task_from_record", "task_record"]

@@ -29,6 +29,7 @@ from chpo_msgs.msg import HybridAction, Observation, PolicyUpdate, Transition
 from chpo_msgs.msg import TaskSpec as TaskSpecMsg
 
 from chpo_core.tasks.base import TaskSpec as CoreTaskSpec
+from chpo_core.tasks.spec_task import SpecTask, spec_record, spec_task
 
 SOURCE_POLICY = HybridAction.SOURCE_POLICY
 SOURCE_FALLBACK = HybridAction.SOURCE_FALLBACK
@@ -209,6 +210,17 @@ class TaskSpecData:
             fallback_params=self.fallback_params.copy(),
             cost_names=self.cost_names, step_period=self.step_period,
         )
+
+    def to_task(self) -> SpecTask:
+        """The task a network for this robot is built from (``task:=from_spec``):
+        shapes and bounds, no dynamics (``ValueError`` naming the field for bounds other
+        than ``[-1, 1]``)."""
+        return spec_task(self.to_core(), self.param_low, self.param_high)
+
+    def record(self) -> dict[str, Any]:
+        """:func:`chpo_core.tasks.spec_task.spec_record` of this spec (what a network's
+        task record is compared with)."""
+        return spec_record(self.to_core(), self.param_low, self.param_high)
 
     def mismatches(self, other: NetworkShapeLike) -> list[str]:
         """What differs from ``other`` in the shapes a network depends on (empty if none).

@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import collections
 import copy
+import dataclasses
 import functools
 import json
 import math
@@ -67,6 +68,15 @@ from chpo_core.algos.onpolicy import OnPolicyAlgorithm
 from chpo_core.checkpoint import load_checkpoint, save_checkpoint, sha256_of
 from chpo_core.config import TrainConfig
 from chpo_core.policy import PolicyOutput
+from chpo_core.tasks import HybridTask
+from chpo_core.tasks.spec_task import (
+    FROM_SPEC,
+    RECORD_KEY,
+    SpecTask,
+    record_mismatches,
+    task_from_record,
+    task_record,
+)
 from chpo_core.training import ProgressLog
 from chpo_ros.logic.rollout_assembly import (
     Rollout,
@@ -79,13 +89,19 @@ from chpo_ros.logic.validation import InputSpec, Problem
 from chpo_ros.messages import topics as itf
 from chpo_ros.messages.conversions import (
     PolicyUpdateData,
+    TaskSpecData,
     build_policy_update,
     parse_task_spec,
 )
 from chpo_ros.messages.wire import decode_transition
 from chpo_ros.nodes.params import declare_config, describe, option
 from chpo_ros.nodes.runtime import ChpoNode, main_for
-from chpo_ros.nodes.train_params import TrainParams, train_config, updated_config
+from chpo_ros.nodes.train_params import (
+    TrainParams,
+    cost_limits_given,
+    train_config,
+    updated_config,
+)
 
 START_PERIOD_S = 0.05
 STALL_CHECK_PERIOD_S = 1.0
@@ -220,14 +236,16 @@ def load_resumed(algo: OnPolicyAlgorithm, state: dict[str, Any], path: str = "")
                          ) from None
 
 
-def on_policy_algorithm(config: TrainConfig) -> OnPolicyAlgorithm:
+def on_policy_algorithm(config: TrainConfig, task: HybridTask[Any] | None = None
+                        ) -> OnPolicyAlgorithm:
     """The algorithm ``config.algo`` names, which must be on-policy: the learner trains from
-    the rollouts the policy node collects (``ValueError`` naming the parameter otherwise)."""
+    the rollouts the policy node collects (``ValueError`` naming the parameter otherwise);
+    on ``task`` if given (a robot's spec task), else on the config's."""
     cls = ALGORITHMS[config.algo]
     if not issubclass(cls, OnPolicyAlgorithm):
         raise ValueError(f"parameter algo: the learner trains the on-policy algorithms "
                          f"(chpo, hpo, hppo-lag), got {config.algo!r}")
-    return cls(config)
+    return cls(config, task)
 
 
 class LearnerNode(ChpoNode):
@@ -244,11 +262,22 @@ class LearnerNode(ChpoNode):
             self.train_cfg = resumed_config(resume_state, len(namespaces), params.total_steps)
         else:
             self.train_cfg = train_config(params, len(namespaces), cfg.config_json)
-        self.algo = on_policy_algorithm(self.train_cfg)
-        if resume_state is not None:
-            load_resumed(self.algo, resume_state, cfg.resume)
+        self._resume_state = resume_state
+        self._limits_why = ("from the checkpoint (resume)" if resume_state is not None
+                            and not cfg.config_json else "from config_json"
+                            if cfg.config_json else "set by the cost_limits parameter"
+                            if cost_limits_given(params) else None)
+        """Why the config's cost limits apply; None: not given (the TaskSpec's with
+        task from_spec, else TrainConfig's default)."""
         self._pending_cfg: TrainConfig | None = None
-        spec = self.algo.task.spec
+        algo = None
+        if self.train_cfg.task != FROM_SPEC:
+            algo = self._make_algo(None)
+        elif resume_state is not None:  # a robot's run: its network from the stored spec
+            if RECORD_KEY not in resume_state:
+                raise ValueError(f"parameter resume: {cfg.resume!r} holds no task record "
+                                 f"({RECORD_KEY!r}) to build the robot's network from")
+            algo = self._make_algo(task_from_record(resume_state[RECORD_KEY]))
         self.out = Path(cfg.out_dir) if cfg.out_dir else Path("runs") / time.strftime(
             f"ros_{self.train_cfg.task}_%Y%m%d_%H%M%S")
         if not cfg.resume and (self.out / CHECKPOINT_NAME).exists():
@@ -257,26 +286,19 @@ class LearnerNode(ChpoNode):
                              f"{CHECKPOINT_NAME}; continue it with -p resume:={self.out}, or "
                              "give another out_dir")
         self.out.mkdir(parents=True, exist_ok=True)
-        (self.out / "config.json").write_text(json.dumps(self.train_cfg.to_dict(), indent=2))
-        self.log = ProgressLog(self.out, keep_epochs=self.algo.epoch,
-                               tensorboard=cfg.tensorboard)
         tc = self.train_cfg
         assert tc.total_steps is not None and tc.rollout_steps is not None
         self.total_epochs = (cfg.max_epochs if cfg.max_epochs
                              else math.ceil(tc.total_steps / tc.steps_per_epoch))
-        self.assembler = RolloutAssembler(
-            len(namespaces), tc.rollout_steps, spec.num_costs, version=self.algo.epoch,
-            inputs=InputSpec(spec.obs_dim, spec.num_costs, spec.num_discrete, spec.num_params),
-            env_names=list(self.env_index),
-            on_reject=lambda env, line: self.get_logger().warning(line))
-        if resume_state is not None and ASSEMBLY_KEY in resume_state:
-            # A learner restarted live: what its rollouts consumed before the restart is not
-            # used or tallied again when the recorder's history delivers it once more.
-            try:
-                self.assembler.load_state_dict(resume_state[ASSEMBLY_KEY])
-            except (KeyError, IndexError, TypeError, ValueError) as err:
-                raise ValueError(f"parameter resume: {cfg.resume!r} holds an assembler state "
-                                 f"this learner cannot use: {err}") from None
+        self.namespaces = namespaces
+        self.built = False
+        """Whether the algorithm exists: at once for a built-in task or a resume, at the
+        first usable TaskSpec for task from_spec (its network is built from that spec)."""
+        self.algo: OnPolicyAlgorithm
+        self.assembler: RolloutAssembler
+        self.log: ProgressLog
+        if algo is not None:
+            self._build(algo)
         self.stall_watch = StallWatch(len(namespaces), cfg.stall_timeout)
         self.spec_ok: dict[str, bool | None] = dict.fromkeys(self.env_index)
         for ns in namespaces:
@@ -294,10 +316,10 @@ class LearnerNode(ChpoNode):
         self.started_at = 0.0
         self.collect_started = 0.0
         self.unknown_envs = 0
-        self.namespaces = namespaces
         self.nonfinite_updates = 0
         """Epochs whose update was undone because it made the weights non-finite."""
         self.stall_reports: list[str] = []
+        self._limits_noted: set[str] = set()
         self._last_update: PolicyUpdateData | None = None
         self.top_ups = 0
         """Times this learner asked the policy for more transitions of a version."""
@@ -314,19 +336,116 @@ class LearnerNode(ChpoNode):
             self.create_timer(min(cfg.stall_timeout / 4, STALL_CHECK_PERIOD_S),
                               self._check_stall)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        if not self.built:
+            self.get_logger().info(
+                f"task {FROM_SPEC!r}: the network is built from the first TaskSpec of "
+                f"{[ns.strip('/') for ns in namespaces]}; then {len(namespaces)} env(s) x "
+                f"{tc.rollout_steps} steps per epoch, {self.total_epochs} epoch(s), into "
+                f"{self.out}")
+
+    def _make_algo(self, task: HybridTask[Any] | None) -> OnPolicyAlgorithm:
+        """The algorithm on ``task`` (a robot's spec task; None: the config's built-in
+        task), with the resumed state if any."""
+        algo = on_policy_algorithm(self.train_cfg, task)
+        if self._resume_state is not None:
+            load_resumed(algo, self._resume_state, self.cfg.resume)
+        return algo
+
+    def _build(self, algo: OnPolicyAlgorithm, source: str = "") -> None:
+        """Take ``algo``: the run files and the rollout assembler; ``source`` names the env
+        whose TaskSpec its task comes from."""
+        cfg, tc = self.cfg, self.train_cfg
+        self.algo = algo
+        resume_state = self._resume_state
+        spec = self.algo.task.spec
+        (self.out / "config.json").write_text(json.dumps(tc.to_dict(), indent=2))
+        if isinstance(self.algo.task, SpecTask):  # what the network was built from, readable
+            (self.out / "task_spec.json").write_text(
+                json.dumps(task_record(self.algo.task), indent=2))
+        self.log = ProgressLog(self.out, keep_epochs=self.algo.epoch,
+                               tensorboard=cfg.tensorboard)
+        assert tc.rollout_steps is not None
+        self.assembler = RolloutAssembler(
+            len(self.namespaces), tc.rollout_steps, spec.num_costs, version=self.algo.epoch,
+            inputs=InputSpec(spec.obs_dim, spec.num_costs, spec.num_discrete, spec.num_params),
+            env_names=list(self.env_index),
+            on_reject=lambda env, line: self.get_logger().warning(line))
+        if resume_state is not None and ASSEMBLY_KEY in resume_state:
+            # A learner restarted live: what its rollouts consumed before the restart is not
+            # used or tallied again when the recorder's history delivers it once more.
+            try:
+                self.assembler.load_state_dict(resume_state[ASSEMBLY_KEY])
+            except (KeyError, IndexError, TypeError, ValueError) as err:
+                raise ValueError(f"parameter resume: {cfg.resume!r} holds an assembler state "
+                                 f"this learner cannot use: {err}") from None
+        self.built = True
+        log = self.get_logger()
         if resume_state is not None:
-            self.get_logger().info(f"resumed from {cfg.resume} at epoch {self.algo.epoch}, "
-                                   f"global step {self.algo.global_step}")
-        self.get_logger().info(
-            f"training {tc.algo} on {tc.task!r}: {len(namespaces)} env(s) x "
-            f"{tc.rollout_steps} steps per epoch, {self.total_epochs} epoch(s), into {self.out}")
+            log.info(f"resumed from {cfg.resume} at epoch {self.algo.epoch}, "
+                     f"global step {self.algo.global_step}")
+        what = (f"robot {spec.name!r} (task {FROM_SPEC} from the TaskSpec of {source}: "
+                f"obs_dim {spec.obs_dim}, K {spec.num_discrete}, P {spec.num_params}, costs "
+                f"{list(spec.cost_names)})" if tc.task == FROM_SPEC and source
+                else f"robot {spec.name!r} (task {FROM_SPEC}, from the checkpoint)"
+                if tc.task == FROM_SPEC else repr(tc.task))
+        log.info(f"training {tc.algo} on {what}: {len(self.namespaces)} env(s) x "
+                 f"{tc.rollout_steps} steps per epoch, {self.total_epochs} epoch(s), into "
+                 f"{self.out}")
+        log.info(f"cost limits {list(tc.cost_limits)} for {list(spec.cost_names)}: "
+                 + (self._limits_why or ("TrainConfig's default (cost_limits not set)"
+                                         if tc.task != FROM_SPEC else
+                                         f"the TaskSpec's of {source} (cost_limits not set)")))
+
+    def _build_from_spec(self, name: str, data: TaskSpecData) -> bool:
+        """Build the network from env ``name``'s TaskSpec (task from_spec): its shapes and
+        bounds, and its cost limits unless the user gave them. False if it cannot be."""
+        try:
+            task = data.to_task()
+        except ValueError as err:
+            self.get_logger().error(f"[{name}] TaskSpec {data.task_name!r} cannot make a "
+                                    f"network, not training: {err}")
+            return False
+        if self._limits_why is None:
+            self.train_cfg = dataclasses.replace(
+                self.train_cfg, cost_limits=tuple(float(c) for c in data.cost_limits))
+        try:
+            self._build(self._make_algo(task), source=name)
+        except ValueError as err:  # e.g. cost_limits given with another number of costs
+            self.get_logger().error(f"[{name}] cannot train on TaskSpec {data.task_name!r}: "
+                                    f"{err}")
+            self.exit_code = 2
+            self.finished = True
+            return False
+        return True
+
+    def _spec_problems(self, data: TaskSpecData) -> list[str]:
+        """Why env's TaskSpec cannot be trained on (empty: it can). A robot's network
+        (task from_spec) compares its whole record (every field named with both values),
+        a built-in task the shapes, as always."""
+        task = self.algo.task
+        if isinstance(task, SpecTask):
+            return record_mismatches(task_record(task), data.record(),
+                                     expected_is="the network", got_is="this TaskSpec")
+        return data.mismatches(task.spec)
 
     # -- start-up -------------------------------------------------------------------------
     def _on_spec(self, name: str, msg: TaskSpecMsg) -> None:
+        if self.finished:
+            return
         try:
-            problems = parse_task_spec(msg).mismatches(self.algo.task.spec)
+            data: TaskSpecData | None = parse_task_spec(msg)
         except ValueError as err:
-            problems = [f"invalid TaskSpec: {err}"]
+            data, problems = None, [f"invalid TaskSpec: {err}"]
+        if data is not None and not self.built and not self._build_from_spec(name, data):
+            self.spec_ok[name] = False
+            return
+        if not self.built:  # an invalid first TaskSpec: nothing to build from
+            self.spec_ok[name] = False
+            self.get_logger().error(f"[{name}] {problems[0]}, not training")
+            return
+        if data is not None:
+            problems = self._spec_problems(data)
+            self._note_cost_limits(name, data)
         if self.spec_ok[name] and problems:
             # re-published with other shapes: refused, the env keeps the accepted one
             self.assembler.now = time.monotonic()
@@ -340,6 +459,19 @@ class LearnerNode(ChpoNode):
             if self.cfg.exit_on_mismatch:
                 self.exit_code = 1
                 self.finished = True
+
+    def _note_cost_limits(self, name: str, data: TaskSpecData) -> None:
+        """Say once per env when its TaskSpec advertises other limits than the ones that
+        apply (a built-in task, or limits the user gave)."""
+        limits = np.asarray(self.algo.cost_limits, dtype=np.float64)
+        if name in self._limits_noted or (limits.shape == data.cost_limits.shape
+                                          and np.array_equal(limits, data.cost_limits)):
+            return
+        self._limits_noted.add(name)
+        why = self._limits_why or "TrainConfig's default, since the task is built in"
+        self.get_logger().warning(
+            f"[{name}] its TaskSpec's cost_limits {data.cost_limits.tolist()} are not the ones "
+            f"that apply, {limits.tolist()} ({why})")
 
     def _try_start(self) -> None:
         if not all(self.spec_ok.values()):
@@ -391,7 +523,7 @@ class LearnerNode(ChpoNode):
             self.get_logger().warning(f"transition of unknown env {t.frame_id!r} "
                                       f"ignored", throttle_duration_sec=5.0)
             return
-        if self.spec_ok[t.frame_id] is False or self.finished:
+        if self.spec_ok[t.frame_id] is False or self.finished or not self.built:
             return
         self.assembler.now = self._last_arrival[env] = time.monotonic()
         kind = self.assembler.add(env, t)
@@ -546,11 +678,12 @@ class LearnerNode(ChpoNode):
 
     # -- runtime parameters ---------------------------------------------------------------
     def _on_set_parameters(self, parameters: list[Any]) -> SetParametersResult:
+        current = self._pending_cfg or (self.algo.config if self.built else self.train_cfg)
         try:
-            new = updated_config(self._pending_cfg or self.algo.config, parameters)
+            new = updated_config(current, parameters)
         except ValueError as err:
             return SetParametersResult(successful=False, reason=str(err))
-        if new is not (self._pending_cfg or self.algo.config):
+        if new is not current:
             self._pending_cfg = new
             self.get_logger().info("training parameters changed; applied at the next epoch")
         return SetParametersResult(successful=True)
@@ -568,6 +701,9 @@ class LearnerNode(ChpoNode):
         (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
 
     def on_stop(self, spin: Callable[[float], None]) -> None:
+        if not self.built:
+            self.get_logger().info("stopped before training: no TaskSpec made a network")
+            return
         self.log.close()
         stats = self.assembler.stats.as_dict()
         rejected = {r.env: r.as_dict() for r in self.assembler.rejections if r.total}

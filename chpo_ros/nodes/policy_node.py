@@ -50,12 +50,14 @@ from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from chpo_core.checkpoint import load_checkpoint, load_policy, policy_of
 from chpo_core.config import TrainConfig
 from chpo_core.policy import HybridActorCritic
-from chpo_core.tasks import make_task
+from chpo_core.tasks import HybridTask, make_task
+from chpo_core.tasks.spec_task import FROM_SPEC, RECORD_KEY, record_mismatches, task_record
 from chpo_ros.logic.policy import EPISODES_KEPT, EpisodeLog, EpisodeMeter, NetworkShape, PolicyLogic
 from chpo_ros.logic.validation import NONFINITE_OBS, InputSpec, Problem
 from chpo_ros.messages import topics as itf
 from chpo_ros.messages.conversions import (
     ActionData,
+    TaskSpecData,
     parse_policy_update,
     parse_task_spec,
 )
@@ -117,10 +119,11 @@ class PolicyConfig:
                 raise ValueError(f"parameter env_namespaces entries must be absolute, got {ns!r}")
 
 
-def fresh_model(cfg: TrainConfig) -> HybridActorCritic:
-    """The network headless ``CHPO(cfg)`` starts from (same seed, same construction)."""
+def fresh_model(cfg: TrainConfig, task: HybridTask[Any] | None = None) -> HybridActorCritic:
+    """The network headless ``CHPO(cfg)`` (``CHPO(cfg, task)``) starts from (same seed,
+    same construction); ``task`` is a robot's spec task (task from_spec)."""
     torch.manual_seed(cfg.seed)
-    spec = make_task(cfg.task, **cfg.task_kwargs()).spec
+    spec = (task or make_task(cfg.task, **cfg.task_kwargs())).spec
     model = HybridActorCritic(spec.obs_dim, spec.num_discrete, spec.num_params, spec.num_costs,
                               spec.param_mask, log_std_init=cfg.log_std_init,
                               normalize_obs=cfg.normalize_obs)
@@ -193,6 +196,13 @@ class PolicyNode(ChpoNode):
         seed = self.train_cfg.seed if self.train_cfg is not None else params.seed
         torch.set_num_threads(self.train_cfg.torch_threads if self.train_cfg is not None
                               else params.torch_threads)
+        self._seed, self._deterministic, self._train = seed, deterministic, train
+        self._rollout_actor = (self.train_cfg or params).rollout_actor
+        self.record: dict[str, Any] | None = None
+        """The task record of a robot's network (task from_spec: the checkpoint's, or of the
+        TaskSpec it was built from); each env's TaskSpec is checked against it field by
+        field. None: a built-in task's network, checked by its shapes as always."""
+        model: HybridActorCritic | None = None
         if cfg.checkpoint:
             try:
                 state = load_checkpoint(cfg.checkpoint)
@@ -201,22 +211,27 @@ class PolicyNode(ChpoNode):
                 raise ValueError(f"parameter checkpoint: cannot load {cfg.checkpoint!r}: "
                                  f"{err}") from None
             version = int(state.get("counters", {}).get("epoch", 0))
+            if state.get("config", {}).get("task") == FROM_SPEC:  # a robot's network
+                self.record = state.get(RECORD_KEY)
+        elif self.train_cfg is not None and self.train_cfg.task == FROM_SPEC:
+            version = 0  # the network is built from the first TaskSpec (_build_from_spec)
         else:
             assert self.train_cfg is not None
             model, version = fresh_model(self.train_cfg), 0
         if cfg.initial_version >= 0:
             version = cfg.initial_version
-        self.shape = NetworkShape.of(model)
-        self.architecture = model.architecture()
-        self.core = PolicyLogic(
-            model, len(namespaces), version=version, seed=seed, deterministic=deterministic,
-            rollout_steps=(self.train_cfg.rollout_steps or 0) if train and self.train_cfg else 0,
-            batch_envs=train and cfg.batch_envs, wait_for_update=train and cfg.wait_for_learner,
-            stall_timeout=cfg.stall_timeout,
-            rollout_actor=(self.train_cfg or params).rollout_actor,
-            nonfinite_obs=cfg.nonfinite_obs,
-            env_names=[ns.strip("/") or self.get_name() for ns in namespaces],
-            on_reject=lambda env, line: self.get_logger().warning(line))
+        self.version = version
+        self.shape: NetworkShape
+        self.architecture: dict[str, Any]
+        self.core: PolicyLogic
+        self.built = False
+        """Whether the network exists (task from_spec without a checkpoint: at the first
+        TaskSpec)."""
+        self._early_update: PolicyUpdate | None = None
+        """A PolicyUpdate that arrived before the network was built (applied after it)."""
+        self.namespaces = namespaces
+        if model is not None:
+            self._build(model)
 
         self.envs: list[_Env] = []
         self.episodes = EpisodeLog()
@@ -245,21 +260,68 @@ class PolicyNode(ChpoNode):
         self.create_subscription(PolicyUpdate, cfg.policy_update_topic, self._on_update,
                                  itf.LATCHED)
         self._gate_timer: Any = self.create_timer(GATE_PERIOD_S, self._open_gates)
-        if self.core.batch_envs and len(self.envs) > 1 and cfg.stall_timeout > 0:
+        if train and cfg.batch_envs and len(self.envs) > 1 and cfg.stall_timeout > 0:
             self.create_timer(min(cfg.stall_timeout / 4, 1.0), self._check_stall)
         if cfg.stats_period > 0:
             self.create_timer(cfg.stats_period, self.log_stats)
-        source = cfg.checkpoint or "a fresh network"
+        source = cfg.checkpoint or ("a fresh network" if self.built else
+                                    f"a fresh network built from the first TaskSpec "
+                                    f"(task {FROM_SPEC})")
+        pause = (self.train_cfg.rollout_steps or 0) if train and self.train_cfg else 0
         self.get_logger().info(
             f"{self.mode} mode, {'deterministic' if deterministic else 'stochastic'}, "
             f"version {version} from {source}; envs {namespaces}"
-            + (f"; pause after {self.core.rollout_steps} steps per env" if train else ""))
+            + (f"; pause after {pause} steps per env" if train else ""))
+
+    def _build(self, model: HybridActorCritic) -> None:
+        """Serve with ``model``: the shape TaskSpecs are checked against and the core."""
+        cfg, train = self.cfg, self._train
+        self.shape = NetworkShape.of(model)
+        self.architecture = model.architecture()
+        self.core = PolicyLogic(
+            model, len(self.namespaces), version=self.version, seed=self._seed,
+            deterministic=self._deterministic,
+            rollout_steps=(self.train_cfg.rollout_steps or 0) if train and self.train_cfg else 0,
+            batch_envs=train and cfg.batch_envs, wait_for_update=train and cfg.wait_for_learner,
+            stall_timeout=cfg.stall_timeout, rollout_actor=self._rollout_actor,
+            nonfinite_obs=cfg.nonfinite_obs,
+            env_names=[ns.strip("/") or self.get_name() for ns in self.namespaces],
+            on_reject=lambda env, line: self.get_logger().warning(line))
+        self.built = True
+
+    def _build_from_spec(self, env: _Env, spec: TaskSpecData) -> list[str]:
+        """The fresh network of the robot whose TaskSpec ``spec`` is (task from_spec):
+        built as the learner builds it; what prevents it (empty: built)."""
+        assert self.train_cfg is not None
+        try:
+            task = spec.to_task()
+        except ValueError as err:
+            return [str(err)]
+        self._build(fresh_model(self.train_cfg, task))
+        self.record = task_record(task)
+        self.get_logger().info(
+            f"[{env.name}] network built from TaskSpec {spec.task_name!r}: obs_dim "
+            f"{spec.obs_dim}, K {spec.num_discrete}, P {spec.num_params}, costs "
+            f"{list(spec.cost_names)}")
+        if self._early_update is not None:
+            early, self._early_update = self._early_update, None
+            self._on_update(early)
+        return []
+
+    def _spec_problems(self, spec: TaskSpecData) -> list[str]:
+        """Why the network cannot serve ``spec`` (empty: it can): against its task record
+        when it has one (every differing field named with both values), else the shapes."""
+        if self.record is not None:
+            return record_mismatches(self.record, spec.record(),
+                                     expected_is="the network", got_is="this TaskSpec")
+        return spec.mismatches(self.shape)
 
     # -- callbacks ------------------------------------------------------------------------
     def _on_spec(self, env: _Env, msg: TaskSpecMsg) -> None:
         try:
             spec = parse_task_spec(msg)
-            problems = spec.mismatches(self.shape)
+            problems = (self._build_from_spec(env, spec) if not self.built else [])
+            problems = problems or self._spec_problems(spec)
         except ValueError as err:
             spec, problems = None, [str(err)]
         if env.ok and problems:
@@ -280,8 +342,9 @@ class PolicyNode(ChpoNode):
         if problems:
             env.ok = False
             env.queue.clear()
+            what = "does not match the network" if self.built else "cannot make a network"
             self.get_logger().error(
-                f"[{env.name}] TaskSpec {spec.task_name!r} does not match the network, "
+                f"[{env.name}] TaskSpec {spec.task_name!r} {what}, "
                 f"refusing to answer: {'; '.join(problems)}")
             if self.cfg.exit_on_mismatch:
                 self.exit_code = 1
@@ -345,6 +408,8 @@ class PolicyNode(ChpoNode):
         self._publish(answers)
 
     def _check_stall(self) -> None:
+        if not self.built:
+            return
         answers, missing = self.core.check_stall(time.monotonic())
         if answers:
             names = [self.envs[i].name for i in missing]
@@ -355,6 +420,9 @@ class PolicyNode(ChpoNode):
             self._publish(answers)
 
     def _on_update(self, msg: PolicyUpdate) -> None:
+        if not self.built:  # the network is built from the first TaskSpec: keep it till then
+            self._early_update = msg
+            return
         try:
             data = parse_policy_update(msg)
         except ValueError as err:
@@ -396,6 +464,9 @@ class PolicyNode(ChpoNode):
 
     # -- logging --------------------------------------------------------------------------
     def log_stats(self) -> None:
+        if not self.built:
+            self.get_logger().info("no network yet: waiting for a TaskSpec to build it from")
+            return
         stats = ", ".join(f"{k}={v}" for k, v in self.core.stats.as_dict().items())
         self.get_logger().info(f"version {self.core.version}: {stats}")
         for rejections in self.core.rejections:
@@ -419,7 +490,8 @@ class PolicyNode(ChpoNode):
             path = Path(self.cfg.episodes_json)
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_name(path.name + ".tmp")
-            tmp.write_text(json.dumps({"version": self.core.version, "summary": summary,
+            tmp.write_text(json.dumps({"version": self.core.version if self.built
+                                       else self.version, "summary": summary,
                                        "episodes": self.episode_records()}, indent=1))
             tmp.replace(path)
         if summary["episodes"]:

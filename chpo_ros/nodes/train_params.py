@@ -12,6 +12,8 @@ field. Differences, all forced by ROS parameter types:
   ``total_steps`` and ``minibatch_size``: the per-task default) or ``-1.0`` (e.g.
   ``speed_limit``: "off"; ``lagrange_max``), a string the empty string (``cost_mode``: the
   task's default), which is then one of its choices;
+* ``cost_limits`` defaults to the empty list, "not given": the TaskSpec's limits with
+  ``task:=from_spec`` (:func:`cost_limits_given`), else ``TrainConfig``'s (1.0);
 * ``num_envs`` is not a parameter: a node serves ``len(env_namespaces)`` envs;
 * ``extra`` (free-form notes) is not a parameter.
 
@@ -70,10 +72,18 @@ NONE_SENTINEL = {f.name: _sentinel(f) for f in PARAMETER_FIELDS if f.optional}
 """Value that stands for ``None`` per optional field (any negative value does)."""
 
 
+COST_LIMITS_NOT_GIVEN: tuple[float, ...] = ()
+"""The ``cost_limits`` parameter's default: the user did not set it (the module docstring)."""
+
+
 def _parameter(f: ConfigField, runtime: frozenset[str]) -> tuple[str, Any, Any]:
     """``(name, type, option)`` of the parameter of ``f``: an optional field's default and
     choices take its sentinel, and its description says so."""
     default, text, choices = f.default, f.help, f.constraints.choices
+    if f.name == "cost_limits":
+        default = COST_LIMITS_NOT_GIVEN
+        text += (f" (empty: not given; the TaskSpec's with task from_spec, else "
+                 f"{list(f.default)})")
     if f.optional:
         sentinel = NONE_SENTINEL[f.name]
         text += (" (empty: None)" if f.type is str
@@ -117,7 +127,14 @@ def train_config(params: Any, num_envs: int, config_json: str = "") -> TrainConf
         return cfg.resolved()
     values = {f.name: _config_value(f.name, getattr(params, f.name))
               for f in dataclasses.fields(params)}
+    if not cost_limits_given(params):
+        del values["cost_limits"]  # TrainConfig's default; from_spec replaces it later
     return TrainConfig(num_envs=num_envs, **values).resolved()
+
+
+def cost_limits_given(params: Any) -> bool:
+    """Whether the user set the ``cost_limits`` parameter (its default is the empty list)."""
+    return tuple(params.cost_limits) != COST_LIMITS_NOT_GIVEN
 
 
 def updated_config(cfg: TrainConfig, parameters: list[Any]) -> TrainConfig:
