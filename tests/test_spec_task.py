@@ -151,7 +151,7 @@ def test_chpo_eval_refuses_a_robot_s_checkpoint_and_a_mismatching_record(tmp_pat
     algo = CHPO(robot_config(), task=spec_task(robot_spec(), *unit_bounds(2)))
     (tmp_path / "robot").mkdir()
     save_checkpoint(algo.state_dict(), tmp_path / "robot" / "checkpoint.pt")
-    with pytest.raises(CheckpointError, match="TaskSpec of robot 'robot'.*through the nodes"):
+    with pytest.raises(CheckpointError, match=r"TaskSpec of robot 'robot'.*through the nodes"):
         evaluate_run(tmp_path / "robot", episodes=1)
     state = CHPO(dataclasses.replace(robot_config(cost_limits=(1.0,)),
                                      task="hardmove")).state_dict()

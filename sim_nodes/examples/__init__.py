@@ -1,0 +1,2 @@
+"""Example robot bridges of shapes no built-in task has (docs/robot_bridge.md, "Your own
+robot's shape")."""
