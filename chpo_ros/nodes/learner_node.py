@@ -27,6 +27,13 @@ builds from the same seed) once its transition subscription has matched
 before that, so no transition is produced that the learner could miss. After
 ``total_steps`` (or ``max_epochs``) it exits (``exit_when_done``).
 
+**A robot's own shape** (``-p task:=from_spec``): the network is built from the first
+TaskSpec of its envs (obs_dim, K, P, param_mask, parameter bounds, cost names), with the
+TaskSpec's ``cost_limits`` unless ``cost_limits`` is set (one log line says which applies
+and why); every later TaskSpec is compared with that spec field by field. A resumed robot
+run rebuilds the network from the checkpoint's task record (docs/robot_bridge.md, "Your own
+robot's shape").
+
 Without ``resume``, an ``out_dir`` that already holds a ``checkpoint.pt`` is refused (exit
 code 2, naming ``resume``) rather than overwritten from epoch 0.
 

@@ -14,6 +14,11 @@ Two modes (``mode``, default ``auto``: ``eval`` with a ``checkpoint``, else ``tr
   ``rollout_steps`` used answers until the next version is in (the on-policy pause, see
   :mod:`chpo_ros.logic.policy`); ``deterministic`` defaults to false.
 
+With ``task:=from_spec`` and no checkpoint, the fresh network is built from the first
+TaskSpec, as the learner builds it; a robot's network (fresh or a checkpoint's) then checks
+every TaskSpec against its task record, naming each differing field with both values
+(docs/robot_bridge.md, "Your own robot's shape").
+
 Per env namespace it subscribes ``task_spec`` (latched) and ``observation`` and publishes
 ``action``; an env whose TaskSpec does not match the network (obs_dim, K, P, param_mask,
 number of costs) is refused: the mismatching fields are logged and its observations are
