@@ -265,7 +265,7 @@ def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[
              "executor": executor, "rollout_actor": rollout_actor}
     graph = training_graph("moving", num_envs=num_envs, out_dir=str(tmp / "run"), train=train,
                            sim={"stats_period": window, "executor": executor},
-                           record_bag=bag)
+                           record_bag=bag, composed=composed)
     for node in graph["nodes"]:
         node["params"].setdefault("executor", executor)
         node["params"]["stats_period"] = window if node["executable"] == "chpo-sim" else 0.0
@@ -275,8 +275,7 @@ def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[
     path.write_text(yaml.safe_dump(graph))
     duration = 2 * window + 0.5 * window  # warm-up window, measured window, margin
     cmd = [sys.executable, "-m", "chpo_ros.launch.launcher", str(path), "--duration", str(duration)]
-    if composed:
-        cmd += ["--composed", "--executor", executor]
+    cmd += ["--composed", "--executor", executor] if composed else ["--processes"]
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     lines_out: list[str] = []

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Wall time of chpo_ros/launch/graphs/train.yaml (Moving, 4 lockstep sims x 200 steps, 50 epochs,
-# 40,000 env steps) through the nodes, as processes with the torch actor (the default) and
-# composed with the numpy actor (the fast configuration), each beside the headless
+# 40,000 env steps) through the nodes, composed with the numpy actor (the graph's default)
+# and as processes with the torch actor (the former default), each beside the headless
 # `chpo train` run it must equal; then checks that each pair's final weights and every
 # progress.csv value (but the time/ columns) are equal. One run each, one after the other.
 # Usage: bash benchmarks/ros_training_time.sh   (about 3 min here)
@@ -29,10 +29,10 @@ for actor in torch numpy; do
     --rollout-steps 200 --total-steps 40000 --torch-threads 1 --rollout-actor $actor \
     --no-progress --out "$out/headless_$actor"
 done
-timed nodes_processes_torch "$BIN/chpo-launch" chpo_ros/launch/graphs/train.yaml \
+timed nodes_processes_torch "$BIN/chpo-launch" chpo_ros/launch/graphs/train.yaml --processes \
+  -p policy.rollout_actor=torch -p learner.rollout_actor=torch \
   -p learner.out_dir="$out/nodes_processes_torch" -p recorder.bag_path="$out/bag_torch"
-timed nodes_composed_numpy "$BIN/chpo-launch" chpo_ros/launch/graphs/train.yaml --composed \
-  -p policy.rollout_actor=numpy -p learner.rollout_actor=numpy \
+timed nodes_composed_numpy "$BIN/chpo-launch" chpo_ros/launch/graphs/train.yaml \
   -p learner.out_dir="$out/nodes_composed_numpy" -p recorder.bag_path="$out/bag_numpy"
 
 "$BIN/python" - "$out" <<'EOF'

@@ -18,6 +18,7 @@ YAML example (all keys optional except ``nodes``)::
 
     num_envs: 2
     exit_on: [sim]            # stop the graph once every instance of these has exited
+    composed: false           # true: all nodes in one process (--processes overrides)
     ready_timeout: 30
     env: {RMW_IMPLEMENTATION: rmw_fastrtps_cpp}
     nodes:
@@ -184,6 +185,11 @@ class GraphSpec:
     ready_timeout: float = 60.0
     stop_timeout: float = 10.0
     env: dict[str, str] = field(default_factory=dict)
+    composed: bool = False
+    """Run every node in the launcher's process on one executor (``chpo-launch --composed``;
+    ``--processes`` overrides it). The shipped training graph sets it: lockstep training is
+    fastest composed (docs/ros_performance.md); a robot's graph keeps processes, so that a
+    node can be restarted alone."""
 
     def __post_init__(self) -> None:
         if self.num_envs < 1:
@@ -303,10 +309,18 @@ def _sim_task_params(config: dict[str, Any]) -> dict[str, Any]:
     return params
 
 
+ROS_TRAINING_DEFAULTS: dict[str, Any] = {"rollout_actor": "numpy"}
+"""``TrainConfig`` fields the standard training graph sets unless ``train`` gives them: the
+policy node samples with the numpy actor (the same numbers as headless training with
+``--rollout-actor numpy``; half the inference cost of torch at one observation per call).
+With ``composed`` this is the configuration that meets the lockstep goals
+(docs/ros_performance.md)."""
+
+
 def training_graph(task: str = "moving", *, num_envs: int = 1, seed: int = 0,
                    out_dir: str = "runs/ros_train", train: dict[str, Any] | None = None,
-                   sim: dict[str, Any] | None = None, record_bag: bool = True
-                   ) -> dict[str, Any]:
+                   sim: dict[str, Any] | None = None, record_bag: bool = True,
+                   composed: bool = True) -> dict[str, Any]:
     """Lockstep training through the nodes: sims + policy + recorder + learner.
 
     The seeds are those of headless ``chpo train --seed seed``: env ``i`` is seeded
@@ -315,16 +329,18 @@ def training_graph(task: str = "moving", *, num_envs: int = 1, seed: int = 0,
     ``TrainConfig`` fields (given to the policy and the learner; the task's to the sims);
     ``sim`` extra ``chpo-sim`` parameters. The sims run with ``training_mode: true`` (their
     long timeout covers the policy's pause while the learner updates). The graph stops when
-    the learner is done; the bag goes to ``out_dir/bag``. The result is a mapping for
-    :func:`load_graph` (or ``yaml.safe_dump`` it for ``chpo-launch``).
+    the learner is done; the bag goes to ``out_dir/bag``. By default every node runs in
+    one process (``composed``) and the policy samples with the numpy actor
+    (:data:`ROS_TRAINING_DEFAULTS`). The result is a mapping for :func:`load_graph` (or
+    ``yaml.safe_dump`` it for ``chpo-launch``).
     """
     from chpo_core.algos.episodes import TRAIN_SEED_STRIDE
 
-    train = {"task": task, "seed": seed, **(train or {})}
+    train = {"task": task, "seed": seed, **ROS_TRAINING_DEFAULTS, **(train or {})}
     sim_params = {**_sim_task_params(train), "seed": TRAIN_SEED_STRIDE * train["seed"],
                   "mode": "lockstep", "training_mode": True, **(sim or {})}
     return {
-        "num_envs": num_envs, "exit_on": ["learner"],
+        "num_envs": num_envs, "exit_on": ["learner"], "composed": composed,
         "nodes": [
             {"executable": "chpo-learner", "params": {"out_dir": out_dir, **train}},
             {"executable": "chpo-recorder",

@@ -3,6 +3,7 @@
     chpo-launch graph.yaml                                   # see chpo_ros/launch/graph.py
     chpo-launch --sim moving --num-envs 2 --recorder -p sim.max_episodes=3 --exit-on sim
     chpo-launch graph.yaml --composed                        # all nodes in one process
+    chpo-launch graph.yaml --processes                       # one process per node
 
 Why hand-written: the project's ROS 2 stack installs from PyPI wheels, and no ROS 2
 ``launch`` package (nor the ``ros2`` CLI) is among them, so the launcher, its graph file
@@ -507,8 +508,11 @@ def main(args: list[str] | None = None) -> int:
                         help="set a node parameter, VALUE in YAML syntax (repeatable)")
     parser.add_argument("--exit-on", action="append", metavar="NODE",
                         help="stop once every instance of NODE has exited (repeatable)")
-    parser.add_argument("--composed", action="store_true",
-                        help="run all nodes in this process (one executor)")
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--composed", action="store_true", default=None,
+                      help="run all nodes in this process (one executor)")
+    mode.add_argument("--processes", action="store_false", dest="composed",
+                      help="one process per node, even if the graph says composed: true")
     parser.add_argument("--executor", default="events", choices=("events", "single"),
                         help="executor of the composed process (default: events)")
     parser.add_argument("--duration", type=float, default=0.0,
@@ -540,7 +544,7 @@ def main(args: list[str] | None = None) -> int:
                 return 1
             say(f"holding a CPU wake-up latency of at most {opts.cpu_latency_us} us "
                 f"({DEVICE})")
-        if opts.composed:
+        if graph.composed if opts.composed is None else opts.composed:
             return run_composed(graph, executor_kind=opts.executor, duration=opts.duration)
         return run_processes(graph, duration=opts.duration)
 

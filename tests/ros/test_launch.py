@@ -120,6 +120,11 @@ def test_shipped_training_and_evaluation_graphs_load() -> None:
     assert {**task_cfg.task_kwargs(), "zone_layout": "uniform"} == sim_kwargs
     assert policy["wait_for_action_subscribers"] == 2 and policy["mode"] == "train"
     assert all(insts[f"/env_{i}/sim"].params["training_mode"] for i in range(4))
+    # the default configuration: one process, the numpy actor (the lockstep goals)
+    assert graph.composed and policy["rollout_actor"] == learner["rollout_actor"] == "numpy"
+    built = load_graph(training_graph("moving"))
+    assert built.composed and built.nodes[2].params["rollout_actor"] == "numpy"
+    assert not load_graph(training_graph("moving", composed=False)).composed
     data = training_graph("parking", num_envs=2, seed=3, train={"num_zones": 2})
     sims = [i for i in load_graph(data).instances() if i.name == "sim"]
     assert [s.params["seed"] for s in sims] == [3000, 3001]

@@ -160,16 +160,19 @@ def run_launch(graph: dict, tmp_path, env, *extra: str) -> subprocess.CompletedP
 @pytest.mark.parametrize("composed", [False, True], ids=["processes", "composed"])
 def test_training_graph_through_chpo_launch_equals_headless(tmp_path, ros_env,
                                                             composed) -> None:
+    """The standard graph's defaults (composed, numpy actor; ``--processes`` for one process
+    per node) train what headless training with the same settings trains, bit for bit."""
     train = tiny(1, rollout_steps=32, epochs=2)
     run = tmp_path / "run"
     graph = training_graph(TASK, seed=SEED, out_dir=str(run), train=train)
-    proc = run_launch(graph, tmp_path, ros_env(), *(["--composed"] if composed else []))
+    assert graph["composed"] and graph["nodes"][2]["params"]["rollout_actor"] == "numpy"
+    proc = run_launch(graph, tmp_path, ros_env(), *([] if composed else ["--processes"]))
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out
     assert "chpo-launch: ready" in out and "SIGKILL" not in out
     assert composed or "learner finished; stopping" in out
     assert "[policy]: [env_0] episode " not in out  # train mode: no line per episode
-    algo, rows = headless(train, 1)
+    algo, rows = headless({**train, "rollout_actor": "numpy"}, 1)
     assert_same_weights(load_checkpoint(run / "checkpoint.pt")["model"], algo.model.state_dict())
     assert_same_rows(run / "progress.csv", rows)
     assert (run / "bag").is_dir()
