@@ -50,7 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", required=True)
     parser.add_argument("--milestones", required=True,
                         help="comma-separated env-step budgets, e.g. 1000000,2000000")
-    parser.add_argument("--eval-episodes", type=int, default=40)
+    # 300, not chpo train's 40: a held-out cost on these tasks has a spread of about 3.7 per
+    # episode, so a 40-episode mean is off by 0.6 or more one time in three (docs/binding.md)
+    parser.add_argument("--eval-episodes", type=int, default=300)
     parser.add_argument("--eval-seed", type=int, default=None,
                         help="eval seed (default: the training seed, as chpo train does)")
     parser.add_argument("fields", nargs="*", help="TrainConfig fields as key=value")
