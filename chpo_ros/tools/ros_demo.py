@@ -2,17 +2,18 @@
 then evaluate the result through the nodes, next to headless evaluations.
 
     python -m chpo_ros.tools.ros_demo --run runs/demo --out runs/demo/ros [--epochs 20] \\
-        [--num-envs 4] [--episodes 40]
+        [--num-envs 160] [--rollout-steps 10] [--eval-envs 4] [--episodes 40]
 
-1. **Training through the graph** (``chpo-launch``, processes): ``--num-envs`` lockstep
+1. **Training through the graph** (``chpo-launch``, composed): ``--num-envs`` lockstep
    ``chpo-sim`` nodes serving the run's task, ``chpo-policy`` (train mode, starting from the
    run's ``checkpoint.pt``), ``chpo-recorder`` (bag in ``OUT/train/bag``) and ``chpo-learner``
    resuming from the checkpoint (``resume``: network, optimizer, counters, cost estimator,
-   RNG) for ``--epochs`` more epochs of ``num_envs x rollout_steps`` steps (default 4 x 200);
+   RNG) for ``--epochs`` more epochs of ``num_envs x rollout_steps`` steps (default 160 x 10,
+   all nodes in one process: :data:`DEFAULT_ROLLOUT_STEPS` says why);
    the run's config with that rollout shape is written to ``OUT/config.json`` and given to
    the policy and the learner. The learner writes ``OUT/train/{checkpoint.pt, progress.csv}``.
-2. **Evaluation through the graph**: ``--num-envs`` sims x ``episodes / num-envs`` episodes,
-   sim ``i`` seeded ``eval_seed(1) + i`` with ``seed_stride = num_envs``, so the episodes are
+2. **Evaluation through the graph**: ``--eval-envs`` sims x ``episodes / eval-envs`` episodes,
+   sim ``i`` seeded ``eval_seed(1) + i`` with ``seed_stride = eval-envs``, so the episodes are
    exactly the held-out episodes ``eval_seed(1) .. + episodes - 1`` of headless evaluation
    (``chpo_core.evaluation.evaluate(seed=1)``, each a fresh env), answered in lockstep by
    ``chpo-policy`` in eval mode (deterministic) with the new checkpoint; it writes every
@@ -32,6 +33,7 @@ import argparse
 import json
 import math
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -43,10 +45,20 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_EPOCHS = 20
-DEFAULT_ENVS = 4
-DEFAULT_ROLLOUT_STEPS = 200
-"""Steps per env per epoch through the nodes (4 x 200 = 800 per epoch; the headless demo's
-own shape, hundreds of envs x a few steps, does not suit a handful of sim processes)."""
+DEFAULT_ENVS = 160
+DEFAULT_ROLLOUT_STEPS = 10
+"""The continuation's rollout shape: 160 sims x 10 steps, in one process (the training
+graph is composed). The headless demo trains 320 envs x 10 steps with GAE lambda 1, i.e.
+10-step returns bootstrapped by the critic; that estimator needs the short rollouts. With
+a few long ones it gets whole-episode Monte-Carlo returns, and the policy got worse: on
+300 held-out episodes (`chpo eval --episodes 300 --seed 1`, 2026-12-17) the headless demo's
+1.26 became 0.68 after 20 epochs of 4 x 200, 1.17 of 8 x 100, 1.06 of 20 x 40, 1.22 of
+40 x 20, 1.24 of 80 x 10 and 1.33 of 160 x 10 (docs/ros.md, "The demo"). 320 sim nodes
+did not get ready within a minute here; 160 were ready in 16 s."""
+DEFAULT_EVAL_ENVS = 4
+"""Sims of the evaluation graph (processes; 10 of the 40 held-out episodes each)."""
+READY_TIMEOUT_S = 300.0
+"""How long the training graph's 160 nodes may take to get ready (16 s here, unloaded)."""
 SIM_SEED = 500
 """The continuation's sims are seeded 1000 * SIM_SEED + i: streams neither headless training
 (seeds 1000 s + i) nor evaluation (>= 1,000,000) uses."""
@@ -68,14 +80,17 @@ def launch(graph: dict[str, Any], folder: Path, name: str, timeout: float) -> in
                                 text=True, bufsize=1)
         deadline = time.monotonic() + timeout
         assert proc.stdout is not None
-        for line in proc.stdout:
-            log.write(line)
-            if any(s in line for s in SHOWN):
-                print(f"  {line.rstrip()}", flush=True)
-            if time.monotonic() > deadline:
-                print(f"  {name}: no end after {timeout:.0f} s, stopping it", flush=True)
+        try:
+            for line in proc.stdout:
+                log.write(line)
+                if any(s in line for s in SHOWN):
+                    print(f"  {line.rstrip()}", flush=True)
+                if time.monotonic() > deadline:
+                    print(f"  {name}: no end after {timeout:.0f} s, stopping it", flush=True)
+                    break
+        finally:  # also when this script is stopped: never leave the graph running
+            if proc.poll() is None:
                 proc.terminate()  # our own child (SIGTERM); it stops the graph
-                break
         try:
             return proc.wait(timeout=60)
         except subprocess.TimeoutExpired:
@@ -119,13 +134,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="runs/demo/ros", help="output folder")
     parser.add_argument("--epochs", type=int, default=DEFAULT_EPOCHS,
                         help="epochs to train through the nodes")
-    parser.add_argument("--num-envs", type=int, default=DEFAULT_ENVS, help="sim nodes")
+    parser.add_argument("--num-envs", type=int, default=DEFAULT_ENVS,
+                        help="sim nodes of the training graph")
+    parser.add_argument("--eval-envs", type=int, default=DEFAULT_EVAL_ENVS,
+                        help="sim nodes of the evaluation graph")
     parser.add_argument("--episodes", type=int, default=40, help="held-out episodes")
     parser.add_argument("--rollout-steps", type=int, default=DEFAULT_ROLLOUT_STEPS,
                         help="steps per env per epoch (0: the run's)")
     parser.add_argument("--timeout", type=float, default=600.0,
                         help="seconds each graph may run")
     args = parser.parse_args(argv)
+    # SIGTERM ends this script through its finally clauses, which stop the running graph
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     started = time.perf_counter()
     run, out = Path(args.run), Path(args.out)
     checkpoint = run / "checkpoint.pt"
@@ -133,9 +153,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"chpo_ros.tools.ros_demo: no {checkpoint}; run "
               f"`python -m chpo_core.demo --out {run}` first", file=sys.stderr)
         return 1
-    if args.episodes % args.num_envs:
+    if args.episodes % args.eval_envs:
         print(f"chpo_ros.tools.ros_demo: --episodes ({args.episodes}) must be a multiple of "
-              f"--num-envs ({args.num_envs})", file=sys.stderr)
+              f"--eval-envs ({args.eval_envs})", file=sys.stderr)
         return 2
     out.mkdir(parents=True, exist_ok=True)
     state = load_checkpoint(checkpoint)
@@ -161,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     task_fields = {k: config[k] for k in TASK_FIELDS if k != "task" and config.get(k) is not None}
     graph = training_graph(task, num_envs=args.num_envs, seed=SIM_SEED, out_dir=str(train_dir),
                            train=task_fields)
+    graph["ready_timeout"] = READY_TIMEOUT_S
     for node in graph["nodes"]:
         exe, params = node["executable"], node["params"]
         if exe == "chpo-learner":
@@ -185,15 +206,15 @@ def main(argv: list[str] | None = None) -> int:
           f"({steps / train_seconds:.0f} env steps/s including start-up and updates)")
 
     # -- 2. evaluation through the nodes --------------------------------------------------
-    per_env = args.episodes // args.num_envs
+    per_env = args.episodes // args.eval_envs
     seed = eval_seed(EVAL_SEED)
     episodes_json = (out / "eval_episodes.json").resolve()
     episodes_json.unlink(missing_ok=True)
-    print(f"\nROS 2: evaluating {trained} through the nodes: {args.num_envs} lockstep sim(s) x "
+    print(f"\nROS 2: evaluating {trained} through the nodes: {args.eval_envs} lockstep sim(s) x "
           f"{per_env} held-out episodes (seeds {seed}...{seed + args.episodes - 1}), "
           f"deterministic policy", flush=True)
-    graph = evaluation_graph(str(trained), num_envs=args.num_envs, seed=seed, episodes=per_env,
-                             sim={"seed_stride": args.num_envs, "stats_period": 0.0})
+    graph = evaluation_graph(str(trained), num_envs=args.eval_envs, seed=seed, episodes=per_env,
+                             sim={"seed_stride": args.eval_envs, "stats_period": 0.0})
     for node in graph["nodes"]:
         if node["executable"] == "chpo-policy":
             node["params"].update(episodes_json=str(episodes_json), stats_period=0.0)
@@ -204,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"chpo_ros.tools.ros_demo: evaluation through the nodes failed (exit {code}); see "
               f"{out / 'eval.log'}", file=sys.stderr)
         return 1
-    records = headless_order(json.loads(episodes_json.read_text())["episodes"], args.num_envs)
+    records = headless_order(json.loads(episodes_json.read_text())["episodes"], args.eval_envs)
     through_nodes = summarize(records)
 
     # -- 3. the table ---------------------------------------------------------------------

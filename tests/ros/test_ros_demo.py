@@ -33,7 +33,8 @@ def test_demo_continues_a_headless_run_through_the_nodes_and_evaluates_it(tmp_pa
     before = load_checkpoint(run / "checkpoint.pt")["counters"]
     proc = subprocess.run(
         [sys.executable, "-m", "chpo_ros.tools.ros_demo", "--run", str(run), "--out", str(out),
-         "--epochs", "2", "--num-envs", "2", "--episodes", "4", "--rollout-steps", "40"],
+         "--epochs", "2", "--num-envs", "2", "--eval-envs", "2", "--episodes", "4",
+         "--rollout-steps", "40"],
         cwd=REPO, env=ros_env(), capture_output=True, text=True, timeout=280)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "eval via ROS" in proc.stdout and "headless eval" in proc.stdout
