@@ -3,7 +3,8 @@
 Its TaskSpec is nothing the built-in tasks have: 8 observations, K = 3 actions, P = 2
 parameters, a ``param_mask`` that masks one of them, one cost (``hazard``) with a limit of
 5.0. The policy and learner started with ``task:=from_spec`` build their networks from it
-(docs/robot_bridge.md, "Your own robot's shape"; graph: ``sim_nodes/examples/rover.yaml``):
+(docs/robot_bridge.md, "Your own robot's shape"; graphs: ``sim_nodes/examples/rover_train.yaml``
+and ``rover_eval.yaml``):
 
     python -m sim_nodes.examples.rover --ros-args -r __ns:=/env_0 -p training_mode:=true
 
