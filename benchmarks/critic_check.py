@@ -7,7 +7,13 @@ that the Monte-Carlo return is exact). Prints the explained variance
 ``1 - Var(G - V) / Var(G)`` per critic. With ``--fit`` it also fits a fresh MLP to the same
 returns (targets divided by their std, Adam 1e-3, 3000 steps of 512), trained on the first
 three quarters of the envs and tested on the others (no episode in both), to show what a
-critic of this size could explain on this data.
+critic of this size could explain on this data. With ``--geometry`` (Moving and Sliding:
+observation = the reference's 10 values, then each zone centre minus the position) it also
+prints how much of the cost's return two hand-made features explain, each binned into
+deciles (a lookup table, no fit): the distance from the straight segment agent -> target to
+the nearest zone centre, and that with the distance to the nearest zone (10 x 10 bins). A
+feature that explains what the critics do not means the cost is predictable from the
+observation, and the critics fail to learn it (docs/binding.md).
 
     .venv/bin/python benchmarks/critic_check.py runs/m8_hpo [--fit]
 """
@@ -67,12 +73,39 @@ def fresh_fit(x: torch.Tensor, y: torch.Tensor, env: np.ndarray, seed: int = 0) 
     return explained_variance(y[test].numpy(), pred.numpy())
 
 
+def binned_explained_variance(features: list[np.ndarray], target: np.ndarray,
+                              bins: int = 10) -> float:
+    """Explained variance of the per-cell mean of ``target`` over the decile cells of the
+    ``features`` (one or more arrays of the same length)."""
+    cell = np.zeros(len(target), np.int64)
+    for f in features:
+        edges = np.quantile(f, np.linspace(0, 1, bins + 1)[1:-1])
+        cell = cell * bins + np.searchsorted(edges, f)
+    sums = np.bincount(cell, target)
+    counts = np.bincount(cell)
+    return explained_variance(target, (sums / np.maximum(counts, 1))[cell])
+
+
+def zone_geometry(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per observation: distance from the segment agent -> target to the nearest zone
+    centre, and the distance to the nearest zone centre (the PointTask layout)."""
+    pos, target = obs[:, 0:2], obs[:, 5:7]
+    centres = pos[:, None, :] + obs[:, 10:].reshape(len(obs), -1, 2)
+    d = target - pos
+    u = ((centres - pos[:, None, :]) * d[:, None, :]).sum(-1) / ((d ** 2).sum(-1)[:, None] + 1e-12)
+    closest = pos[:, None, :] + np.clip(u, 0.0, 1.0)[..., None] * d[:, None, :]
+    segment = np.sqrt(((centres - closest) ** 2).sum(-1)).min(1)
+    nearest = np.sqrt(((centres - pos[:, None, :]) ** 2).sum(-1)).min(1)
+    return segment, nearest
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run")
     parser.add_argument("--envs", type=int, default=64)
     parser.add_argument("--steps", type=int, default=400)
     parser.add_argument("--fit", action="store_true")
+    parser.add_argument("--geometry", action="store_true")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     state = load_checkpoint(Path(args.run) / "checkpoint.pt")
@@ -97,6 +130,12 @@ def main(argv: list[str] | None = None) -> int:
             env = np.broadcast_to(np.arange(args.envs), valid.shape)[valid]
             fit = fresh_fit(x, torch.as_tensor(g[valid]).float(), env)
             line += f"; a fresh MLP fit explains {fit:.3f} on held-out envs"
+        if args.geometry and name == "cost":
+            segment, nearest = zone_geometry(buf.obs[valid])
+            one = binned_explained_variance([segment], g[valid])
+            two = binned_explained_variance([segment, nearest], g[valid])
+            line += (f"; binned features explain {one:.3f} (segment to target) and {two:.3f} "
+                     "(with the nearest zone)")
         print(line, flush=True)
     return 0
 
