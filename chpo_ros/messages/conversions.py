@@ -29,7 +29,7 @@ from chpo_msgs.msg import HybridAction, Observation, PolicyUpdate, Transition
 from chpo_msgs.msg import TaskSpec as TaskSpecMsg
 
 from chpo_core.tasks.base import TaskSpec as CoreTaskSpec
-from chpo_core.tasks.spec_task import SpecTask, spec_record, spec_task
+from chpo_core.tasks.spec_task import SpecTask, record_mismatches, spec_record, spec_task
 
 SOURCE_POLICY = HybridAction.SOURCE_POLICY
 SOURCE_FALLBACK = HybridAction.SOURCE_FALLBACK
@@ -221,6 +221,16 @@ class TaskSpecData:
         """:func:`chpo_core.tasks.spec_task.spec_record` of this spec (what a network's
         task record is compared with)."""
         return spec_record(self.to_core(), self.param_low, self.param_high)
+
+    def refusal(self, record: dict[str, Any] | None, shape: NetworkShapeLike) -> list[str]:
+        """Why a network cannot serve or learn from this spec (empty: it can): against the
+        network's task record when it has one (a robot's, ``task:=from_spec``: every
+        differing field named with both values), else against its shapes
+        (:meth:`mismatches`)."""
+        if record is not None:
+            return record_mismatches(record, self.record(), expected_is="the network",
+                                     got_is="this TaskSpec")
+        return self.mismatches(shape)
 
     def mismatches(self, other: NetworkShapeLike) -> list[str]:
         """What differs from ``other`` in the shapes a network depends on (empty if none).

@@ -80,7 +80,6 @@ from chpo_core.tasks.spec_task import (
     FROM_SPEC,
     RECORD_KEY,
     SpecTask,
-    record_mismatches,
     task_from_record,
     task_record,
 )
@@ -243,6 +242,18 @@ def load_resumed(algo: OnPolicyAlgorithm, state: dict[str, Any], path: str = "")
                          ) from None
 
 
+def cost_limits_source(resumed: bool, config_json: bool, parameter: bool) -> str | None:
+    """Where the learner's cost limits come from, in order of precedence; None: nobody gave
+    them (a robot's TaskSpec then gives them, a built-in task TrainConfig's default)."""
+    if config_json:
+        return "from config_json"
+    if resumed:
+        return "from the checkpoint (resume)"
+    if parameter:
+        return "set by the cost_limits parameter"
+    return None
+
+
 def on_policy_algorithm(config: TrainConfig, task: HybridTask[Any] | None = None
                         ) -> OnPolicyAlgorithm:
     """The algorithm ``config.algo`` names, which must be on-policy: the learner trains from
@@ -270,10 +281,8 @@ class LearnerNode(ChpoNode):
         else:
             self.train_cfg = train_config(params, len(namespaces), cfg.config_json)
         self._resume_state = resume_state
-        self._limits_why = ("from the checkpoint (resume)" if resume_state is not None
-                            and not cfg.config_json else "from config_json"
-                            if cfg.config_json else "set by the cost_limits parameter"
-                            if cost_limits_given(params) else None)
+        self._limits_why = cost_limits_source(resume_state is not None, bool(cfg.config_json),
+                                              cost_limits_given(params))
         """Why the config's cost limits apply; None: not given (the TaskSpec's with
         task from_spec, else TrainConfig's default)."""
         self._pending_cfg: TrainConfig | None = None
@@ -425,16 +434,6 @@ class LearnerNode(ChpoNode):
             return False
         return True
 
-    def _spec_problems(self, data: TaskSpecData) -> list[str]:
-        """Why env's TaskSpec cannot be trained on (empty: it can). A robot's network
-        (task from_spec) compares its whole record (every field named with both values),
-        a built-in task the shapes, as always."""
-        task = self.algo.task
-        if isinstance(task, SpecTask):
-            return record_mismatches(task_record(task), data.record(),
-                                     expected_is="the network", got_is="this TaskSpec")
-        return data.mismatches(task.spec)
-
     # -- start-up -------------------------------------------------------------------------
     def _on_spec(self, name: str, msg: TaskSpecMsg) -> None:
         if self.finished:
@@ -451,7 +450,9 @@ class LearnerNode(ChpoNode):
             self.get_logger().error(f"[{name}] {problems[0]}, not training")
             return
         if data is not None:
-            problems = self._spec_problems(data)
+            task = self.algo.task
+            problems = data.refusal(task_record(task) if isinstance(task, SpecTask) else None,
+                                    task.spec)
             self._note_cost_limits(name, data)
         if self.spec_ok[name] and problems:
             # re-published with other shapes: refused, the env keeps the accepted one

@@ -56,7 +56,7 @@ from chpo_core.checkpoint import load_checkpoint, load_policy, policy_of
 from chpo_core.config import TrainConfig
 from chpo_core.policy import HybridActorCritic
 from chpo_core.tasks import HybridTask, make_task
-from chpo_core.tasks.spec_task import FROM_SPEC, RECORD_KEY, record_mismatches, task_record
+from chpo_core.tasks.spec_task import FROM_SPEC, RECORD_KEY, task_record
 from chpo_ros.logic.policy import EPISODES_KEPT, EpisodeLog, EpisodeMeter, NetworkShape, PolicyLogic
 from chpo_ros.logic.validation import NONFINITE_OBS, InputSpec, Problem
 from chpo_ros.messages import topics as itf
@@ -314,20 +314,12 @@ class PolicyNode(ChpoNode):
             self._on_update(early)
         return []
 
-    def _spec_problems(self, spec: TaskSpecData) -> list[str]:
-        """Why the network cannot serve ``spec`` (empty: it can): against its task record
-        when it has one (every differing field named with both values), else the shapes."""
-        if self.record is not None:
-            return record_mismatches(self.record, spec.record(),
-                                     expected_is="the network", got_is="this TaskSpec")
-        return spec.mismatches(self.shape)
-
     # -- callbacks ------------------------------------------------------------------------
     def _on_spec(self, env: _Env, msg: TaskSpecMsg) -> None:
         try:
             spec = parse_task_spec(msg)
             problems = (self._build_from_spec(env, spec) if not self.built else [])
-            problems = problems or self._spec_problems(spec)
+            problems = problems or spec.refusal(self.record, self.shape)
         except ValueError as err:
             spec, problems = None, [str(err)]
         if env.ok and problems:
