@@ -99,6 +99,19 @@ def zone_geometry(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return segment, nearest
 
 
+def zone_features(obs: np.ndarray) -> np.ndarray:
+    """Per observation and zone: the distance from the segment agent -> target to the zone
+    centre and the distance from the agent to it, ``(len(obs), 2 Z)``."""
+    pos, target = obs[:, 0:2], obs[:, 5:7]
+    centres = pos[:, None, :] + obs[:, 10:].reshape(len(obs), -1, 2)
+    d = target - pos
+    u = ((centres - pos[:, None, :]) * d[:, None, :]).sum(-1) / ((d ** 2).sum(-1)[:, None] + 1e-12)
+    closest = pos[:, None, :] + np.clip(u, 0.0, 1.0)[..., None] * d[:, None, :]
+    segment = np.sqrt(((centres - closest) ** 2).sum(-1))
+    agent = np.sqrt(((centres - pos[:, None, :]) ** 2).sum(-1))
+    return np.concatenate([segment, agent], axis=1)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run")
@@ -106,6 +119,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=400)
     parser.add_argument("--fit", action="store_true")
     parser.add_argument("--geometry", action="store_true")
+    parser.add_argument("--fit-features", action="store_true",
+                        help="with --fit: also fit the MLP on the observation plus per-zone "
+                             "segment and agent distances (standardised)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     state = load_checkpoint(Path(args.run) / "checkpoint.pt")
@@ -130,6 +146,12 @@ def main(argv: list[str] | None = None) -> int:
             env = np.broadcast_to(np.arange(args.envs), valid.shape)[valid]
             fit = fresh_fit(x, torch.as_tensor(g[valid]).float(), env)
             line += f"; a fresh MLP fit explains {fit:.3f} on held-out envs"
+            if args.fit_features:
+                feats = zone_features(buf.obs[valid])
+                feats = (feats - feats.mean(0)) / (feats.std(0) + 1e-8)
+                xf = torch.cat([x, torch.as_tensor(feats).float()], dim=1)
+                fit_f = fresh_fit(xf, torch.as_tensor(g[valid]).float(), env)
+                line += f", {fit_f:.3f} with per-zone distances"
         if args.geometry and name == "cost":
             segment, nearest = zone_geometry(buf.obs[valid])
             one = binned_explained_variance([segment], g[valid])

@@ -12,11 +12,35 @@
 base:
   torch_threads: 1          # one core per run: --workers N runs use N cores
 grid:
-  - task: [moving, sliding, hardmove, parking]
+  # One block per task, cheapest first (HardMove and Parking train in minutes and their
+  # limits bind already; Moving's PDQN-Rco takes about half an hour), each with its HPO runs,
+  # so the table fills task by task while the sweep makes progress in pieces.
+  - task: [hardmove]
     cost_limit: [1, 1.5, 2]
     algo: [chpo, hppo-lag, paddpg-lag, pdqn-rco]
     seed: [0, 1, 2]
-  - task: [moving, sliding, hardmove, parking]
+  - task: [hardmove]
+    algo: [hpo]
+    seed: [0, 1, 2]
+  - task: [parking]
+    cost_limit: [1, 1.5, 2]
+    algo: [chpo, hppo-lag, paddpg-lag, pdqn-rco]
+    seed: [0, 1, 2]
+  - task: [parking]
+    algo: [hpo]
+    seed: [0, 1, 2]
+  - task: [sliding]
+    cost_limit: [1, 1.5, 2]
+    algo: [chpo, hppo-lag, paddpg-lag, pdqn-rco]
+    seed: [0, 1, 2]
+  - task: [sliding]
+    algo: [hpo]
+    seed: [0, 1, 2]
+  - task: [moving]
+    cost_limit: [1, 1.5, 2]
+    algo: [chpo, hppo-lag, paddpg-lag, pdqn-rco]
+    seed: [0, 1, 2]
+  - task: [moving]
     algo: [hpo]
     seed: [0, 1, 2]
 eval:
