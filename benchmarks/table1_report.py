@@ -41,6 +41,11 @@ TASKS = ("moving", "sliding", "hardmove", "parking")
 LIMIT_FREE = ("hpo",)
 """Methods whose training does not depend on the cost limit."""
 CHECK = "✓"
+PAPER_CHPO_COST = {("sliding", 1.0): 0.92, ("sliding", 1.5): 1.24, ("sliding", 2.0): 1.93,
+                   ("hardmove", 1.0): 0.97, ("hardmove", 1.5): 1.48, ("hardmove", 2.0): 1.73}
+"""The paper's Table 1 figures this project has: CHPO's mean held-out cost on Sliding and
+HardMove. The paper's other cells (rewards, Moving, Parking, the baselines) are not available
+to the project, so the table leaves them out rather than guess them."""
 
 
 def load_rows(sweep: Path) -> list[dict[str, Any]]:
@@ -111,10 +116,13 @@ def table_markdown(rows: Sequence[dict[str, Any]], sweep: Path) -> str:
         f"the pooled held-out episodes of every seed ({'/'.join(map(str, episodes))} episodes "
         f"from {'/'.join(map(str, seeds))} seeds); {CHECK}: the mean cost is within the limit; "
         "**bold**: the best reward among the methods within the limit. HPO ignores the limit "
-        "in training. C/A: CHPO's realised ratio of cost updates, mean over seeds.", "",
+        "in training. C/A: CHPO's realised ratio of cost updates, mean over seeds. Paper: "
+        "CHPO's mean cost in the paper's Table 1, where the project has it (Sliding and "
+        "HardMove; the paper's other figures are not available to the project). A cell "
+        "with fewer seeds than the others is a partial result of a sweep still running.", "",
         "| task | limit | " + " | ".join(LABELS.get(m, m) for m in methods)
-        + (" | CHPO C/A |" if "chpo" in methods else " |"),
-        "|---|---:|" + "---:|" * (len(methods) + ("chpo" in methods))]
+        + (" | CHPO C/A | paper: CHPO cost |" if "chpo" in methods else " |"),
+        "|---|---:|" + "---:|" * (len(methods) + 2 * ("chpo" in methods))]
     for task in tasks:
         for limit in limits:
             present = {m: cells[task, limit, m] for m in methods if (task, limit, m) in cells}
@@ -133,10 +141,14 @@ def table_markdown(rows: Sequence[dict[str, Any]], sweep: Path) -> str:
                     reward = f"**{reward}**"
                 cost = f"{c['cost_mean']:.2f} ± {c['cost_std']:.2f}" + (
                     f" {CHECK}" if c["within"] else "")
-                row.append(f"{reward} / {cost}")
+                partial = (f" ({c['seeds']} of {max(seeds)} seeds)"
+                           if c["seeds"] < max(seeds) else "")
+                row.append(f"{reward} / {cost}{partial}")
             if "chpo" in methods:
                 ca = present.get("chpo", {}).get("ca_ratio")
                 row.append("" if ca is None else f"{ca:.2f}")
+                paper = PAPER_CHPO_COST.get((task, limit))
+                row.append("" if paper is None else f"{paper:.2f}")
             lines.append("| " + " | ".join(row) + " |")
     return "\n".join(lines) + "\n"
 

@@ -21,16 +21,18 @@ from chpo_core.tasks import HybridVectorEnv, Parking
 from chpo_core.tasks.parking import ParkingState
 
 
-def controller_policy(task: Any, avoid_zones: bool = True):  # type: ignore[no-untyped-def]
-    """The scripted controller of ``task`` as a batch policy (``avoid_zones``: point tasks)."""
+def controller_policy(task: Any, avoid_zones: bool = True,  # type: ignore[no-untyped-def]
+                      planner: str = "detour"):
+    """The scripted controller of ``task`` as a batch policy (``avoid_zones``, ``planner``:
+    point tasks, see :mod:`chpo_core.planners.point_controllers`)."""
     if not isinstance(task, Parking):
-        return scripted_policy(task, avoid_zones)
-    planner = ParkingPlanner(task)
+        return scripted_policy(task, avoid_zones, planner)
+    parking_planner = ParkingPlanner(task)
 
     def act(obs: np.ndarray, env: HybridVectorEnv[Any], index: np.ndarray
             ) -> tuple[np.ndarray, np.ndarray]:
         assert env.state is not None
-        return planner.act(ParkingState(*(field[index] for field in env.state)), index)
+        return parking_planner.act(ParkingState(*(field[index] for field in env.state)), index)
 
     return act
 

@@ -8,7 +8,9 @@ the reference figures an RL result is compared with (see ``benchmarks/RESULTS.md
   end (the stopping distance is simulated exactly). Since the agent only ever accelerates
   along its direction of motion, the same plan works with Sliding's inertia. With
   ``avoid_zones`` the path goes through one detour waypoint beside the first zone that the
-  straight path would touch (with a safety margin), stopping there before the final leg.
+  straight path would touch (with a safety margin), stopping there before the final leg;
+  with ``planner="graph"`` it is the shortest path through a visibility graph of waypoints
+  around every zone (any number of legs), where one waypoint is not enough among many zones.
 * :class:`HardMoveController`: switch on every actuator and solve the minimum-norm
   parameters that move the agent straight to the target (or to the detour waypoint first);
   if that needs ``|p_i| > 1`` the move is scaled down and repeated.
@@ -26,6 +28,15 @@ from chpo_core.tasks.moving import BRAKE, DT, MAX_ACCELERATION, MAX_TURN
 from chpo_core.tasks.point import NUM_BASE_OBS
 from chpo_core.tasks.zones import DROPPED_OFFSET
 
+PLANNERS = ("detour", "graph")
+"""``"detour"``: at most one waypoint (:func:`plan_waypoints`); ``"graph"``: the shortest
+path through a visibility graph (:func:`plan_graph_path`)."""
+GRAPH_DIRECTIONS = 12
+"""Waypoints per zone in the visibility graph, evenly around it."""
+GRAPH_SCALES = (1.15, 1.6)
+"""Their distances from the zone centre, in units of radius + margin."""
+LEG_COST = 0.15
+"""Path-length equivalent of one extra leg (the agent stops, turns and accelerates again)."""
 DETOUR_MARGIN = 0.05
 """Clearance kept between the planned path and a zone disk."""
 CRUISE_SPEED = 4.0
@@ -88,19 +99,79 @@ def plan_waypoints(
     return [goal]
 
 
+def plan_graph_path(
+    start: np.ndarray, goal: np.ndarray, zones: list[tuple[float, float]], radius: float
+) -> list[np.ndarray]:
+    """The waypoints (ending with ``goal``) of the cheapest clear path from ``start``:
+    Dijkstra over ``start``, ``goal`` and waypoints around every zone, edges the segments that
+    keep ``radius + DETOUR_MARGIN`` from every centre, cost the length plus ``LEG_COST`` a
+    leg. Falls back to :func:`plan_waypoints` when no clear path exists (e.g. the start
+    itself is too close to a zone)."""
+    clear = radius + DETOUR_MARGIN
+    centres = np.asarray(zones, dtype=np.float64).reshape(-1, 2)
+
+    def path_clear(a: np.ndarray, b: np.ndarray) -> bool:
+        if not len(centres):
+            return True
+        ab = b - a
+        t = np.clip((centres - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+        gaps = np.linalg.norm(centres - (a + t[:, None] * ab), axis=1)
+        return bool(np.all(gaps > clear))
+
+    if path_clear(start, goal):
+        return [goal]
+    angles = 2 * np.pi * np.arange(GRAPH_DIRECTIONS) / GRAPH_DIRECTIONS
+    ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    candidates = [c + clear * scale * ring for c in centres for scale in GRAPH_SCALES]
+    points = np.concatenate(candidates) if candidates else np.zeros((0, 2))
+    inside_field = np.all(np.abs(points) < 0.95, axis=1)
+    away = np.all(np.linalg.norm(points[:, None] - centres[None], axis=2) > clear, axis=1)
+    nodes = [start, *points[inside_field & away], goal]
+    goal_index = len(nodes) - 1
+    best = {0: 0.0}
+    previous: dict[int, int] = {}
+    done: set[int] = set()
+    while True:
+        open_nodes = [(cost, i) for i, cost in best.items() if i not in done]
+        if not open_nodes:
+            return plan_waypoints(start, goal, zones, radius)
+        cost, i = min(open_nodes)
+        if i == goal_index:
+            break
+        done.add(i)
+        for j in range(1, len(nodes)):
+            if j in done:
+                continue
+            step = cost + float(np.linalg.norm(nodes[j] - nodes[i])) + LEG_COST
+            if step < best.get(j, math.inf) and path_clear(nodes[i], nodes[j]):
+                best[j], previous[j] = step, i
+    path = [goal_index]
+    while path[-1] != 0:
+        path.append(previous[path[-1]])
+    return [nodes[i] for i in reversed(path[:-1])]
+
+
+def plan(start: np.ndarray, goal: np.ndarray, zones: list[tuple[float, float]], radius: float,
+         planner: str) -> list[np.ndarray]:
+    if planner not in PLANNERS:
+        raise ValueError(f"planner must be one of {PLANNERS}, got {planner!r}")
+    return (plan_graph_path if planner == "graph" else plan_waypoints)(start, goal, zones, radius)
+
+
 class LegController:
     """Stateful scripted driver for one Moving/Sliding env (see the module docstring)."""
 
-    def __init__(self, task: Moving, avoid_zones: bool = True):
+    def __init__(self, task: Moving, avoid_zones: bool = True, planner: str = "detour"):
         self.task = task
         self.avoid_zones = avoid_zones
+        self.planner = planner
         self.legs: list[np.ndarray] = []
 
     def reset(self, obs: np.ndarray) -> None:
         start = obs[:2].astype(np.float64)
         goal = obs[5:7].astype(np.float64)
         zones = _zones(obs, self.task.num_zones) if self.avoid_zones else []
-        self.legs = plan_waypoints(start, goal, zones, self.task.zone_radius)
+        self.legs = plan(start, goal, zones, self.task.zone_radius, self.planner)
 
     def act(self, obs: np.ndarray) -> tuple[int, np.ndarray]:
         pos = obs[:2].astype(np.float64)
@@ -132,9 +203,10 @@ class LegController:
 class HardMoveController:
     """Scripted one-shot mover for HardMove (see the module docstring)."""
 
-    def __init__(self, task: HardMove, avoid_zones: bool = True):
+    def __init__(self, task: HardMove, avoid_zones: bool = True, planner: str = "detour"):
         self.task = task
         self.avoid_zones = avoid_zones
+        self.planner = planner
         n = task.num_actuators
         angles = 2 * np.pi * np.arange(n) / n
         self.directions = np.stack([np.cos(angles), np.sin(angles)])  # (2, n)
@@ -145,7 +217,7 @@ class HardMoveController:
         start = obs[:2].astype(np.float64)
         goal = obs[5:7].astype(np.float64)
         zones = _zones(obs, self.task.num_zones) if self.avoid_zones else []
-        self.legs = plan_waypoints(start, goal, zones, self.task.zone_radius)
+        self.legs = plan(start, goal, zones, self.task.zone_radius, self.planner)
 
     def act(self, obs: np.ndarray) -> tuple[int, np.ndarray]:
         pos = obs[:2].astype(np.float64)
@@ -158,11 +230,14 @@ class HardMoveController:
         return 2**self.task.num_actuators - 1, p
 
 
-def scripted_policy(task: Any, avoid_zones: bool = True):  # type: ignore[no-untyped-def]
+def scripted_policy(task: Any, avoid_zones: bool = True,  # type: ignore[no-untyped-def]
+                    planner: str = "detour"):
     """A batch policy (for :func:`chpo_core.rollout.run_episodes`) driving each env's controller.
 
     A controller is (re)planned whenever its env shows a fresh episode (``step/max == 0``).
     """
+    if planner not in PLANNERS:
+        raise ValueError(f"planner must be one of {PLANNERS}, got {planner!r}")
     make = HardMoveController if isinstance(task, HardMove) else LegController
     controllers: dict[int, Any] = {}
 
@@ -173,7 +248,7 @@ def scripted_policy(task: Any, avoid_zones: bool = True):  # type: ignore[no-unt
         ps = np.zeros((n, env.spec.num_params))
         for row, i in enumerate(index.tolist()):
             if i not in controllers:
-                controllers[i] = make(task, avoid_zones)
+                controllers[i] = make(task, avoid_zones, planner)
             if obs[row, 9] == 0:
                 controllers[i].reset(obs[row])
             ks[row], ps[row] = controllers[i].act(obs[row])
