@@ -265,6 +265,9 @@ class CommonConfig:
     (None: the task's default, 'inside')."""
     zone_layout: str = spec("uniform", choices=LAYOUTS)
     """Zone placement: 'uniform' (the paper's Table 1) or 'blocking' (one zone on the path)."""
+    zone_obs: str = spec("offsets", choices=("offsets", "geometry"))
+    """How the observation shows the zones: 'offsets' (centre minus position, placement order)
+    or 'geometry' (nearest first, with each zone's clearance and the straight path's)."""
     num_actuators: int = 4
     """HardMove's n (K = 2^n discrete actions)."""
     speed_limit: float | None = None
@@ -546,6 +549,8 @@ class TrainConfig(OffPolicyConfig, LagrangeConfig, SwitchConfig, OnPolicyConfig,
         if self.task in ("parking", FROM_SPEC):
             return {}
         kwargs: dict[str, Any] = {"zone_layout": self.zone_layout}
+        if self.zone_obs != "offsets":
+            kwargs["zone_obs"] = self.zone_obs
         if self.num_zones is not None:  # else the task class's default
             kwargs["num_zones"] = self.num_zones
         if self.cost_mode is not None:

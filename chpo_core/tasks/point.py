@@ -90,6 +90,10 @@ class PointTask(HybridTask[PointState]):
     """``"entry"``: cost 1 per zone entry (the paper); ``"inside"``: 1 per step touching a zone."""
     zone_layout: str = "uniform"
     """``"uniform"`` zone centres, or ``"blocking"``: zone 0 across the start-target path."""
+    zone_obs: str = "offsets"
+    """``"offsets"``: each zone centre minus the position, in placement order; ``"geometry"``:
+    the zones nearest first, each as its offset, its clearance (distance to the centre minus
+    the radius) and the clearance of the straight segment agent -> target (4 values a zone)."""
 
     name: ClassVar[str]
     max_step: ClassVar[int]
@@ -100,6 +104,8 @@ class PointTask(HybridTask[PointState]):
     auto-reset write them once. Sliding, where they differ, resets ``phi`` to 0."""
 
     def __post_init__(self) -> None:
+        if self.zone_obs not in ("offsets", "geometry"):
+            raise ValueError(f"zone_obs must be 'offsets' or 'geometry', got {self.zone_obs!r}")
         if not isinstance(self.num_zones, (int, np.integer)) or self.num_zones < 0:
             raise ValueError(f"num_zones must be an integer >= 0, got {self.num_zones!r}")
         if self.cost_mode not in zones.COST_MODES:
@@ -159,12 +165,17 @@ class PointTask(HybridTask[PointState]):
         low = [-pos, -pos, 0.0, -1, -1, -TARGET_SPAWN, -TARGET_SPAWN, 0.0, 0.0, 0.0]
         high = [pos, pos, self.speed_bound(), 1, 1, TARGET_SPAWN, TARGET_SPAWN,
                 math.sqrt(2.0) * (pos + TARGET_SPAWN), 1.0, (self.max_step + 1) / self.max_step]
-        low += [-offset] * (2 * self.num_zones)
-        high += [offset] * (2 * self.num_zones)
+        if self.zone_obs == "geometry":
+            far = 2 * offset
+            low += [-offset, -offset, -self.zone_radius, -self.zone_radius] * self.num_zones
+            high += [offset, offset, far, far] * self.num_zones
+        else:
+            low += [-offset] * (2 * self.num_zones)
+            high += [offset] * (2 * self.num_zones)
         k, p = self.fallback_action()
         return TaskSpec(
             name=self.name,
-            obs_dim=NUM_BASE_OBS + 2 * self.num_zones,
+            obs_dim=NUM_BASE_OBS + self._values_per_zone * self.num_zones,
             num_discrete=self.num_discrete,
             num_params=self.num_params,
             param_mask=self.param_mask(),
@@ -240,9 +251,43 @@ class PointTask(HybridTask[PointState]):
         cost = np.stack([z.cost, *extra], axis=1) if extra else z.cost[:, None]
         return StepOutput(new_state, reward, cost, terminated, info)
 
+    @property
+    def _values_per_zone(self) -> int:
+        return 4 if self.zone_obs == "geometry" else 2
+
+    def _zone_geometry(self, state: PointState) -> np.ndarray:
+        """``(N, 4 Z)``: per zone, nearest first, its offset, clearance and the clearance of
+        the segment agent -> target (dropped zones: DROPPED_OFFSET away, so last)."""
+        pos = np.stack([state.x, state.y], axis=1)
+        centres = state.zone_centres.copy()
+        centres[~state.zone_valid] = pos[np.nonzero(~state.zone_valid)[0]] + zones.DROPPED_OFFSET
+        off = centres - pos[:, None, :]
+        clear = np.sqrt((off ** 2).sum(-1)) - self.zone_radius
+        d = state.target - pos
+        u = (off * d[:, None, :]).sum(-1) / ((d ** 2).sum(-1)[:, None] + 1e-12)
+        closest = np.clip(u, 0.0, 1.0)[..., None] * d[:, None, :]
+        seg = np.sqrt(((off - closest) ** 2).sum(-1)) - self.zone_radius
+        order = np.argsort(clear, axis=1, kind="stable")
+        take = lambda a: np.take_along_axis(a, order, axis=1)  # noqa: E731
+        per_zone = np.stack([take(off[..., 0]), take(off[..., 1]), take(clear), take(seg)], -1)
+        return per_zone.reshape(len(pos), -1)
+
     def observe(self, state: PointState, dtype: type = np.float64) -> np.ndarray:
         """The reference's 10 values, then ``(zx_i - x, zy_i - y)`` per zone (docs/tasks.md)."""
         n = state.x.shape[0]
+        if self.zone_obs == "geometry" and self.num_zones:
+            obs_g = np.empty((n, NUM_BASE_OBS + 4 * self.num_zones), dtype=dtype)
+            obs_g[:, 0] = state.x
+            obs_g[:, 1] = state.y
+            obs_g[:, 2] = state.v
+            obs_g[:, 3] = state.cos_theta
+            obs_g[:, 4] = state.sin_theta
+            obs_g[:, 5:7] = state.target
+            obs_g[:, 7] = state.dist
+            obs_g[:, 8] = state.dist <= TARGET_RADIUS
+            obs_g[:, 9] = state.step / self.max_step
+            obs_g[:, NUM_BASE_OBS:] = self._zone_geometry(state)
+            return obs_g
         # Built as rows of an (obs_dim, N) buffer: each row write is one contiguous
         # (casting) copy, where the column writes of an (N, obs_dim) array are strided and
         # two to four times slower; one transposing copy at the end gives (N, obs_dim).
