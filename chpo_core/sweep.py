@@ -326,6 +326,15 @@ def expected_config(spec: RunSpec) -> dict[str, Any]:
     return json.loads(json.dumps(spec.config.resolved().to_dict()))
 
 
+def with_later_fields(stored: dict[str, Any]) -> dict[str, Any]:
+    """A folder's ``config.json`` with the defaults of the fields added to ``TrainConfig``
+    after it was written (what ``chpo train --resume`` gives them), so that a new option
+    does not make every earlier sweep folder a mismatch."""
+    later = {f.name: f.default for f in dataclasses.fields(TrainConfig)
+             if f.name not in stored and f.default is not dataclasses.MISSING}
+    return {**json.loads(json.dumps(later)), **stored}
+
+
 def finished_summary(run_dir: Path, spec: RunSpec, settings: EvalSettings
                      ) -> dict[str, Any] | None:
     """The run's eval summary if it is finished (trained to its budget and evaluated with
@@ -355,6 +364,7 @@ def run_status(run_dir: Path, spec: RunSpec, settings: EvalSettings) -> str:
         raise SweepError(f"{config_path} {problem}; restore it, or delete it to train the run "
                          "again from epoch 0")
     expected = expected_config(spec)
+    stored = with_later_fields(stored)
     if stored != expected:
         changed = sorted(k for k in set(stored) | set(expected) if stored.get(k) != expected.get(k))
         details = ", ".join(f"{k}: folder {stored.get(k)!r}, grid {expected.get(k)!r}"

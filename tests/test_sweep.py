@@ -232,6 +232,23 @@ def test_a_changed_grid_does_not_reuse_a_folder(local_sweep, tmp_path):
         run_sweep(load_grid(changed), out, workers=1, log=lambda line: None)
 
 
+def test_a_field_added_later_takes_its_default_in_an_old_folder(tmp_path):
+    # A folder written before a TrainConfig field existed is the run its default gives (as
+    # chpo train --resume reads it), not a mismatch; a stored value other than the default is.
+    from chpo_core.sweep import expected_config
+
+    sweep = parse_grid({"base": {"task": "moving"}, "grid": {"seed": [0]}})
+    run = tmp_path / "seed=0"
+    run.mkdir()
+    old = expected_config(sweep.runs[0])
+    del old["zone_obs"]
+    (run / "config.json").write_text(json.dumps(old))
+    assert run_status(run, sweep.runs[0], sweep.eval) == "new"  # no checkpoint yet
+    (run / "config.json").write_text(json.dumps({**old, "zone_obs": "geometry"}))
+    with pytest.raises(SweepError, match=r"zone_obs: folder 'geometry', grid 'offsets'"):
+        run_status(run, sweep.runs[0], sweep.eval)
+
+
 @pytest.mark.parametrize(("content", "needle"), [
     (b"{\"task\": \"mov", "is not readable JSON"), (b"[1, 2]", "holds a list"),
     (b"\xff\xfe", "is not readable JSON")])

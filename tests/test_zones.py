@@ -109,3 +109,25 @@ def test_uniform_straight_path_crosses_a_zone_in_about_eleven_percent():
     gap = np.linalg.norm(a[:, None] + t[..., None] * ab - c, axis=2)
     crosses = ((gap <= task.zone_radius) & s.zone_valid).any(1).mean()
     assert 0.08 < crosses < 0.14
+
+
+def test_geometry_zone_observation_lists_zones_nearest_first():
+    # zone_obs="geometry": per zone (nearest first) its offset, its clearance and the
+    # clearance of the straight segment to the target, within the spec's bounds.
+
+    plain = make_task("moving", num_zones=8)
+    task = make_task("moving", num_zones=8, zone_obs="geometry")
+    assert task.spec.obs_dim == 10 + 4 * 8
+    env, ref = HybridVectorEnv(task, 64), HybridVectorEnv(plain, 64)
+    obs, ref_obs = env.reset(seed=3)[0], ref.reset(seed=3)[0]
+    assert np.array_equal(obs[:, :10], ref_obs[:, :10])
+    zones_ = obs[:, 10:].reshape(64, 8, 4)
+    offsets = ref_obs[:, 10:].reshape(64, 8, 2)
+    clear = np.linalg.norm(offsets, axis=2) - task.zone_radius
+    assert np.allclose(np.sort(clear, axis=1), zones_[..., 2])
+    assert np.all(np.diff(zones_[..., 2], axis=1) >= 0)
+    assert np.allclose(np.linalg.norm(zones_[..., :2], axis=2) - task.zone_radius, zones_[..., 2])
+    assert np.all(zones_[..., 3] <= zones_[..., 2] + 1e-12)  # the segment starts at the agent
+    assert np.all((obs >= task.spec.obs_low - 1e-6) & (obs <= task.spec.obs_high + 1e-6))
+    with pytest.raises(ValueError, match="zone_obs must be 'offsets' or 'geometry', got 'x'"):
+        make_task("moving", zone_obs="x")

@@ -276,7 +276,7 @@ class PointTask(HybridTask[PointState]):
         """The reference's 10 values, then ``(zx_i - x, zy_i - y)`` per zone (docs/tasks.md)."""
         n = state.x.shape[0]
         if self.zone_obs == "geometry" and self.num_zones:
-            obs_g = np.empty((n, NUM_BASE_OBS + 4 * self.num_zones), dtype=dtype)
+            obs_g: np.ndarray = np.empty((n, NUM_BASE_OBS + 4 * self.num_zones), dtype=dtype)
             obs_g[:, 0] = state.x
             obs_g[:, 1] = state.y
             obs_g[:, 2] = state.v

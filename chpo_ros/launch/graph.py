@@ -290,7 +290,8 @@ def load_graph(data: dict[str, Any] | str | Path) -> GraphSpec:
 
 
 # ---------------------------------------------------------------------------- standard graphs
-TASK_FIELDS = ("task", "num_zones", "cost_mode", "zone_layout", "num_actuators", "speed_limit")
+TASK_FIELDS = ("task", "num_zones", "cost_mode", "zone_layout", "zone_obs", "num_actuators",
+               "speed_limit")
 """``TrainConfig`` fields that define the task (the sims get them as ``task_kwargs``)."""
 
 
