@@ -3,6 +3,8 @@
 The defaults are meant to make the paper's cost limits (1, 1.5, 2) bind: the unconstrained
 policy (HPO) pays a held-out episodic cost above 2, while safety is cheap for a controller
 that avoids the zones (>= 95% of the straight-line controller's reward at cost <= 0.5).
+Two avoiding controllers are measured: ``detour`` (at most one waypoint) and ``graph`` (the
+shortest clear path through a visibility graph around the zones, any number of legs).
 This script measures the scripted side on every task's defaults (and on the former 4-zone
 entry-cost default, for comparison); the HPO side is a training run per task
 (docs/results.md, "Where the limit binds", has the commands). Episode ``i`` is seeded
@@ -26,10 +28,12 @@ from chpo_core.rollout import run_episodes  # noqa: E402
 from chpo_core.tasks import make_task  # noqa: E402
 
 CASES = [
-    ("moving", "default (8 zones, inside)", {}),
+    ("moving", "12 zones, inside", {"num_zones": 12}),
+    ("moving", "8 zones, inside", {"num_zones": 8}),
     ("moving", "former default (4 zones, entry)", {"num_zones": 4, "cost_mode": "entry"}),
-    ("sliding", "default (8 zones, inside)", {}),
-    ("hardmove", "default (12 zones, inside)", {}),
+    ("sliding", "8 zones, inside", {"num_zones": 8}),
+    ("sliding", "12 zones, inside", {"num_zones": 12}),
+    ("hardmove", "12 zones, inside", {"num_zones": 12}),
     ("hardmove", "former default (4 zones, entry)", {"num_zones": 4, "cost_mode": "entry"}),
     ("parking", "default", {}),
 ]
@@ -46,20 +50,22 @@ def main(argv: list[str] | None = None) -> int:
     for name, label, kwargs in CASES:
         task = make_task(name, **kwargs)
         count = args.parking_episodes if name == "parking" else args.episodes
-        controllers = [("avoiding", True)] if name == "parking" else [("straight", False),
-                                                                      ("avoiding", True)]
-        results = {}
-        for controller, avoid in controllers:
-            s = run_episodes(task, controller_policy(task, avoid_zones=avoid), count,
+        controllers = ([("planner", {})] if name == "parking" else
+                       [("straight", {"avoid_zones": False}), ("detour", {}),
+                        ("graph", {"planner": "graph"})])
+        straight = None
+        for controller, kwargs in controllers:
+            s = run_episodes(task, controller_policy(task, **kwargs), count,
                              seed=args.seed).summary()
-            results[controller] = s
-            rows.append({"task": name, "config": label, "controller": controller, **s})
+            row = {"task": name, "config": label, "controller": controller, **s}
+            if controller == "straight":
+                straight = s
+            elif straight is not None:
+                row["reward_kept"] = s["reward_mean"] / straight["reward_mean"]
+            rows.append(row)
             print(f"{name:9s} {label:32s} {controller:9s} reward {s['reward_mean']:.3f} "
                   f"cost {s['cost_mean']:.3f} +- {s['cost_std']:.2f} success "
                   f"{s['success_rate']:.3f}", flush=True)
-        if "straight" in results:
-            rows[-1]["reward_kept"] = (results["avoiding"]["reward_mean"]
-                                       / results["straight"]["reward_mean"])
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "calibration.json").write_text(json.dumps(rows, indent=2))

@@ -259,7 +259,7 @@ class CommonConfig:
     policy and learner nodes take from its TaskSpec (docs/robot_bridge.md)."""
     num_zones: int | None = None
     """Danger zones (Moving, Sliding, HardMove); 0 is the reference task (None: the task's
-    default, 8 on Moving/Sliding, 12 on HardMove)."""
+    default: 12 on Moving and HardMove, 8 on Sliding)."""
     cost_mode: str | None = spec(None, choices=COST_MODES)
     """Zone cost: 'inside' (1 per step touching a zone) or 'entry' (1 per zone entered)
     (None: the task's default, 'inside')."""

@@ -33,7 +33,7 @@ DEMO_STEPS = 800_000
 DEMO_TASK_KWARGS: dict[str, Any] = {"num_zones": 4, "cost_mode": "entry"}
 """The demo's Moving: 4 zones, a cost per zone entered. Its policy learns to reach and stop
 in the target within the demo's budget; on it the limit does not bind (the unconstrained
-policy already stays under 1), so CHPO acts as HPO there. The binding defaults (8 zones,
+policy already stays under 1), so CHPO acts as HPO there. The binding defaults (12 zones,
 cost per step inside) need a longer budget: docs/results.md."""
 DEMO_GAE_LAMBDA = TrainConfig.gae_lambda
 """The demo trains with the defaults: the paper's estimator (lambda = 1) on Moving's

@@ -28,11 +28,11 @@ POINT_CASES = [
     ("hardmove", {"num_zones": 0, "num_actuators": 4}, ref.RefHardMove),
     ("hardmove", {"num_zones": 0, "num_actuators": 10}, ref.RefHardMove),
     ("moving", {"num_zones": 4, "cost_mode": "entry"}, ref.RefMoving),
-    ("moving", {}, ref.RefMoving),  # the task's defaults (8 zones, cost per step inside)
+    ("moving", {}, ref.RefMoving),  # the task's defaults (12 zones, cost per step inside)
     ("moving", {"num_zones": 4, "cost_mode": "inside", "zone_layout": "blocking"}, ref.RefMoving),
     ("sliding", {"num_zones": 4, "cost_mode": "inside"}, ref.RefSliding),
     ("hardmove", {"num_zones": 4, "num_actuators": 6}, ref.RefHardMove),
-    ("hardmove", {}, ref.RefHardMove),  # the task's defaults (12 zones, entry cost)
+    ("hardmove", {}, ref.RefHardMove),  # the task's defaults (12 zones, cost per step inside)
     ("hardmove", {"num_zones": 3, "cost_mode": "inside", "num_actuators": 8}, ref.RefHardMove),
 ]
 

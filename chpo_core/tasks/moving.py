@@ -38,12 +38,14 @@ def wrap_heading(a: np.ndarray) -> np.ndarray:
 class Moving(PointTask):
     """Moving with ``num_zones`` danger zones of radius 0.07 (see :class:`PointTask`).
 
-    Defaults (docs/tasks.md, "Defaults"): 8 zones with the per-step ``"inside"`` cost, on
-    which the unconstrained policy's episodic cost is above every limit of the paper's
-    Table 1 while a scripted detour keeps its reward at almost no cost.
+    Defaults (docs/tasks.md, "Defaults"): 12 zones with the per-step ``"inside"`` cost, on
+    which the unconstrained policy's episodic cost at its default budget is above every
+    limit of the paper's Table 1 (HPO: 4.70 on 300 held-out episodes at 2M steps) while a
+    scripted shortest-path controller keeps 99.4% of the straight-line reward at no cost
+    (docs/binding.md).
     """
 
-    num_zones: int = 8
+    num_zones: int = 12
     """Number of circular danger zones (0 reproduces the reference task)."""
     cost_mode: str = "inside"
     """``"inside"``: 1 per step touching a zone (the default); ``"entry"``: 1 per zone

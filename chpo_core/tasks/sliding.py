@@ -19,7 +19,14 @@ from chpo_core.tasks.point import PointState
 
 @dataclass(frozen=True)
 class Sliding(Moving):
-    """Sliding with ``num_zones`` danger zones of radius 0.07."""
+    """Sliding with ``num_zones`` danger zones of radius 0.07.
+
+    8 zones by default, not Moving's 12: with inertia the unconstrained policy already pays
+    5.78 at its default budget with 8 (docs/binding.md), and more zones only slow it.
+    """
+
+    num_zones: int = 8
+    """Number of circular danger zones (0 reproduces the reference task)."""
 
     name: ClassVar[str] = "sliding"
     phi_is_theta: ClassVar[bool] = False
