@@ -46,7 +46,7 @@ sys.path.insert(0, str(ROOT))
 
 from benchmarks.provenance import git_commit  # noqa: E402
 from chpo_ros.launch.graph import Instance, load_graph, training_graph  # noqa: E402
-from chpo_ros.launch.launcher import _command, _params_file, prepare_environment  # noqa: E402
+from chpo_ros.launch.launcher import node_command, prepare_environment  # noqa: E402
 
 SCHEDULE = ["policy", "recorder", "env_1/sim", "learner", "env_0/sim"]
 """Which node is killed next, in turn (labels of the graph's instances)."""
@@ -73,7 +73,7 @@ class Node:
     def start(self, **params: Any) -> None:
         inst = Instance(self.inst.spec, self.inst.name, self.inst.namespace,
                         {**self.inst.params, **params}, self.inst.envs)
-        cmd = _command(inst, _params_file(inst, self.folder))
+        cmd = node_command(inst, self.folder)
         path = self.logs / f"{self.inst.label.replace('/', '_')}_{self.starts}.log"
         with open(path, "wb") as log:  # the child keeps its own descriptor
             self.proc = subprocess.Popen(cmd, env=self.env, stdout=log,

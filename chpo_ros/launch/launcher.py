@@ -183,6 +183,13 @@ def _params_file(inst: Instance, folder: Path) -> Path:
     return path
 
 
+def node_command(inst: Instance, folder: Path) -> list[str]:
+    """The command line that starts one node instance as its own process, its parameters
+    written to a YAML file in ``folder`` (what ``chpo-launch`` runs; tools that restart a
+    node by hand, such as ``benchmarks/soak.py``, use the same)."""
+    return _command(inst, _params_file(inst, folder))
+
+
 class ProcessGraph:
     """The children of one launch (start, forward output, stop)."""
 
@@ -197,7 +204,7 @@ class ProcessGraph:
 
     def start(self) -> None:
         for inst in self.instances:
-            cmd = _command(inst, _params_file(inst, self._folder))
+            cmd = node_command(inst, self._folder)
             proc = subprocess.Popen(cmd, env=self.env, stdout=subprocess.PIPE,
                                     stderr=subprocess.STDOUT, text=True, bufsize=1)
             self.procs[inst.label] = proc
