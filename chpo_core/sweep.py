@@ -701,7 +701,7 @@ def _schedule(sweep: Sweep, out: Path, todo: list[RunSpec], engine: Backend, slo
     """Keep ``slots`` runs going, in grid order; a line per run that ends."""
     pending = deque(todo)
     running: dict[Any, tuple[RunSpec, float]] = {}
-    durations: list[float] = []
+    finished: list[tuple[RunSpec, float]] = []
     failed: list[RunSpec] = []
     settings = dataclasses.asdict(sweep.eval)
     try:
@@ -714,13 +714,14 @@ def _schedule(sweep: Sweep, out: Path, todo: list[RunSpec], engine: Backend, slo
                 running[handle] = (spec, time.monotonic())
             for handle, error in engine.wait(list(running), timeout=1.0):
                 spec, started = running.pop(handle)
-                durations.append(time.monotonic() - started)
+                finished.append((spec, time.monotonic() - started))
                 summary = finished_summary(out / spec.name, spec, sweep.eval)
                 if error is None and summary is not None:
                     done += 1
                     write_results(sweep, out)
-                    remaining = len(pending) + len(running)
-                    eta = sum(durations) / len(durations) * remaining / slots
+                    left = [*pending, *(s for s, _ in running.values())]
+                    remaining = len(left)
+                    eta = remaining_seconds(finished, left) / slots
                     say(f"[{done}/{len(sweep.runs)}] {spec.name}: {_summary_line(summary)}"
                         + (f" | ETA {_duration(eta)}" if remaining else ""))
                 else:
@@ -746,6 +747,21 @@ def _summary_line(s: dict[str, Any]) -> str:
             f" ± {s['cost_std']:.3f} (limit {_cell(limit)}){mark}, success "
             f"{s['success_rate']:.2f}, {s['env_steps']} steps"
             + ("" if seconds is None else f" in {_duration(seconds)}"))
+
+
+def remaining_seconds(finished: Sequence[tuple[RunSpec, float]],
+                      left: Sequence[RunSpec]) -> float:
+    """Wall time the runs ``left`` need on one worker: each run's env steps at the seconds
+    per env step of the finished runs of its algorithm (of all finished runs while none of
+    its algorithm has finished). Per step, because a grid's runs differ in budget by 10x;
+    per algorithm, because an off-policy step costs several on-policy ones."""
+    def rate(runs: Sequence[tuple[RunSpec, float]]) -> float:
+        return sum(t for _, t in runs) / max(sum(r.env_steps for r, _ in runs), 1)
+
+    overall = rate(finished)
+    by_algo = {algo: rate([(r, t) for r, t in finished if r.config.algo == algo])
+               for algo in {r.config.algo for r, _ in finished}}
+    return sum(r.env_steps * by_algo.get(r.config.algo, overall) for r in left)
 
 
 def _duration(seconds: float) -> str:

@@ -456,3 +456,19 @@ def test_table1_report_from_the_tiny_sweep(local_sweep, tmp_path):
     ca = np.mean([r["ca_ratio"] for r in rows if r["algo"] == "chpo"])
     assert cells[4] == f"{ca:.2f}" and 0 < ca < 1  # CHPO made cost updates
     assert json.loads((tmp_path / "table1.json").read_text()) == rows
+
+
+def test_the_eta_weighs_each_run_left_by_its_steps_and_algorithm():
+    from chpo_core.sweep import remaining_seconds
+
+    sweep = parse_grid({"base": {"task": "hardmove", "num_envs": 4, "rollout_steps": 10},
+                        "grid": [{"algo": ["chpo"], "total_steps": [400, 800]},
+                                 {"algo": ["hpo"], "total_steps": [400]}]})
+    short, long_, hpo = sweep.runs
+    # chpo took 4 s for 400 steps (0.01 s a step): 800 more steps are 8 s; hpo, of which
+    # nothing finished, goes at the overall rate (also 0.01 s a step here).
+    assert remaining_seconds([(short, 4.0)], [long_]) == pytest.approx(8.0)
+    assert remaining_seconds([(short, 4.0)], [hpo]) == pytest.approx(4.0)
+    assert remaining_seconds([(short, 4.0), (hpo, 40.0)], [long_, hpo]) == pytest.approx(
+        8.0 + 40.0)
+    assert remaining_seconds([], [long_]) == 0.0
