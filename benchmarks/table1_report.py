@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import datetime
 import json
 import math
 from collections.abc import Sequence
@@ -106,13 +107,24 @@ def table(rows: Sequence[dict[str, Any]]) -> tuple[list[str], list[float], list[
     return tasks, limits, methods, cells
 
 
+def _progress(rows: Sequence[dict[str, Any]], sweep: Path) -> str:
+    """``N of M runs finished`` (M from the sweep's ``sweep.json``), dated."""
+    today = datetime.date.today().isoformat()
+    try:
+        total = len(json.loads((sweep / "sweep.json").read_text())["runs"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return f"{len(rows)} finished runs on {today}"
+    state = "complete" if len(rows) == total else "a partial result"
+    return f"{len(rows)} of its {total} runs finished on {today} ({state})"
+
+
 def table_markdown(rows: Sequence[dict[str, Any]], sweep: Path) -> str:
     tasks, limits, methods, cells = table(rows)
     episodes = sorted({c["episodes"] for c in cells.values()})
     seeds = sorted({c["seeds"] for c in cells.values()})
     lines = [
         "# Table 1: held-out reward and cost", "",
-        f"From `{sweep}` ({len(rows)} finished runs). Each cell: reward / cost, mean ± std over "
+        f"From `{sweep}`: {_progress(rows, sweep)}. Each cell: reward / cost, mean ± std over "
         f"the pooled held-out episodes of every seed ({'/'.join(map(str, episodes))} episodes "
         f"from {'/'.join(map(str, seeds))} seeds); {CHECK}: the mean cost is within the limit; "
         "**bold**: the best reward among the methods within the limit. HPO ignores the limit "
