@@ -11,25 +11,13 @@ milestones (``eval_<steps>.json``, from ``binding_probe.py``) are drawn as marke
 from __future__ import annotations
 
 import argparse
-import csv
 import json
+import sys
 from pathlib import Path
 
-import numpy as np
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-
-def curve(run: Path, key: str, smooth: int) -> tuple[np.ndarray, np.ndarray]:
-    with open(run / "progress.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
-    steps = np.array([float(r["global_step"]) for r in rows])
-    values = np.array([float(r[key]) if r.get(key) not in (None, "", "nan") else np.nan
-                       for r in rows])
-    out = np.full_like(values, np.nan)
-    for i in range(len(values)):
-        window = values[max(0, i + 1 - smooth): i + 1]
-        if np.isfinite(window).any():
-            out[i] = np.nanmean(window)
-    return steps, out
+from table1_report import read_curve
 
 
 def milestones(run: Path) -> list[tuple[int, dict]]:
@@ -60,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
         color = plt.get_cmap("tab10")(i)
         for ax, key, summary in ((axes[0], "charts/episodic_return", "reward_mean"),
                                  (axes[1], "charts/episodic_cost", "cost_mean")):
-            steps, values = curve(run, key, args.smooth)
+            steps, values = read_curve(run, key, args.smooth)
             ax.plot(steps, values, color=color, lw=1.2, label=label)
             for at, result in milestones(run):
                 ax.plot(at, result[summary], "o", color=color, ms=5, mec="k", mew=0.5)
