@@ -39,6 +39,11 @@ CDR_LE = b"\x00\x01\x00\x00"
 _ENCAPSULATION = 4
 _U32 = struct.Struct("<I")
 _HEAD = struct.Struct("<iII")  # stamp.sec, stamp.nanosec, len(frame_id) + 1
+_IDS_LEN = struct.Struct("<QII")  # episode_id, step_id, len(obs), after padding to 8
+_ACTION_IDS = struct.Struct("<QIiI")  # episode_id, step_id, discrete, len(params)
+_TRANSITION_ACTION = struct.Struct("<ddIB")  # log-probs, policy_version, source
+_TRANSITION_REWARD = struct.Struct("<dI")  # reward, len(costs)
+_FLAGS = struct.Struct("<5?")
 _F32 = np.dtype("<f4")
 _F64 = np.dtype("<f8")
 
@@ -93,7 +98,7 @@ def _obs_layout(frame_len: int, n_obs: int, n_costs: int) -> tuple[struct.Struct
     off += tail1.size
     pad_costs = _pad(off, 8) if n_costs else 0
     off += pad_costs + 8 * n_costs
-    flags = struct.Struct("<5?")
+    flags = _FLAGS
     return mid, pad_obs, tail1, pad_costs, flags
 
 
@@ -123,15 +128,15 @@ def decode_observation(buf: bytes, *, obs_dim: int | None = None,
     stamp, frame, off = _read_frame(buf, "Observation")
     try:
         off += _pad(off, 8)
-        episode_id, step_id, n_obs = struct.unpack_from("<QII", buf, _ENCAPSULATION + off)
+        episode_id, step_id, n_obs = _IDS_LEN.unpack_from(buf, _ENCAPSULATION + off)
         off += 16
         obs, off = _read_array(buf, _F32, n_obs, off)
         off += _pad(off, 8)
-        reward, n_costs = struct.unpack_from("<dI", buf, _ENCAPSULATION + off)
+        reward, n_costs = _TRANSITION_REWARD.unpack_from(buf, _ENCAPSULATION + off)
         off += 12
         costs, off = _read_array(buf, _F64, n_costs, off)
-        terminated, truncated, success, fallback, rejected = struct.unpack_from(
-            "<5?", buf, _ENCAPSULATION + off)
+        terminated, truncated, success, fallback, rejected = _FLAGS.unpack_from(
+            buf, _ENCAPSULATION + off)
     except (struct.error, ValueError) as err:
         raise ValueError(f"Observation: truncated sample ({err})") from None
     if obs_dim is not None and n_obs != obs_dim:
@@ -181,12 +186,12 @@ def decode_action(buf: bytes, *, num_params: int | None = None) -> ActionData:
     stamp, frame, off = _read_frame(buf, "HybridAction")
     try:
         off += _pad(off, 8)
-        episode_id, step_id, discrete, n_params = struct.unpack_from(
-            "<QIiI", buf, _ENCAPSULATION + off)
+        episode_id, step_id, discrete, n_params = _ACTION_IDS.unpack_from(
+            buf, _ENCAPSULATION + off)
         off += 20
         params, off = _read_array(buf, _F32, n_params, off)
         off += _pad(off, 8)
-        lp_d, lp_c, version, source = struct.unpack_from("<ddIB", buf, _ENCAPSULATION + off)
+        lp_d, lp_c, version, source = _TRANSITION_ACTION.unpack_from(buf, _ENCAPSULATION + off)
     except (struct.error, ValueError) as err:
         raise ValueError(f"HybridAction: truncated sample ({err})") from None
     if num_params is not None and n_params != num_params:
@@ -196,84 +201,102 @@ def decode_action(buf: bytes, *, num_params: int | None = None) -> ActionData:
 
 
 # ----------------------------------------------------------------------------- Transition
-_SCALARS = {"u64": struct.Struct("<Q"), "u32": _U32, "i32": struct.Struct("<i"),
-            "u8": struct.Struct("<B"), "f64": struct.Struct("<d"), "bool": struct.Struct("<?")}
-_ARRAYS: dict[str, np.dtype] = {"f32[]": _F32, "f64[]": _F64}
-_TRANSITION = (
-    ("sequence", "u64"), ("header", "header"), ("episode_id", "u64"), ("step_id", "u32"),
-    ("obs", "f32[]"), ("discrete", "i32"), ("params", "f32[]"),
-    ("log_prob_discrete", "f64"), ("log_prob_continuous", "f64"), ("policy_version", "u32"),
-    ("source", "u8"), ("reward", "f64"), ("costs", "f64[]"), ("next_obs", "f32[]"),
-    ("terminated", "bool"), ("truncated", "bool"), ("success", "bool"),
-    ("fallback_applied", "bool"), ("action_rejected", "bool"))
+# Fields in order: sequence (u64), header, episode_id (u64), step_id (u32), obs (f32[]),
+# discrete (i32), params (f32[]), log_prob_discrete, log_prob_continuous (f64),
+# policy_version (u32), source (u8), reward (f64), costs (f64[]), next_obs (f32[]),
+# terminated, truncated, success, fallback_applied, action_rejected (bool).
+# The recorder encodes and the learner decodes one per env step, so both walk cached
+# structs, as the other two messages do (a loop over the field list cost 28 / 22 us per
+# sample against about 6 / 9 us: docs/ros_performance.md, 2026-12-17).
+_SEQUENCE_HEAD = struct.Struct("<QiII")  # sequence, stamp.sec, stamp.nanosec, len(frame_id)
+_TRANSITION_DISCRETE = struct.Struct("<iI")  # discrete, len(params): 4-aligned after obs
+
+
+@lru_cache(maxsize=64)
+def _transition_layout(frame_len: int, n_obs: int, n_params: int, n_costs: int
+                       ) -> tuple[struct.Struct, struct.Struct, struct.Struct, struct.Struct]:
+    """Structs of a Transition's parts between its arrays, padding included, for these
+    lengths (``frame_len`` with the NUL). A float32 array needs no padding: its length, a
+    ``uint32``, leaves it 4-aligned."""
+    off = _SEQUENCE_HEAD.size + frame_len
+    p1 = _pad(off, 8)
+    ids = struct.Struct(f"<{p1}x{_IDS_LEN.format[1:]}")
+    off += ids.size + 4 * n_obs
+    discrete = struct.Struct(f"<{_pad(off, 4)}x{_TRANSITION_DISCRETE.format[1:]}")
+    off += discrete.size + 4 * n_params
+    p2 = _pad(off, 8)
+    off += p2 + _TRANSITION_ACTION.size
+    p3 = _pad(off, 8)
+    off += p3 + _TRANSITION_REWARD.size
+    p4 = _pad(off, 8) if n_costs else 0
+    scalars = struct.Struct(f"<{p2}x{_TRANSITION_ACTION.format[1:]}{p3}x"
+                            f"{_TRANSITION_REWARD.format[1:]}{p4}x")
+    off += p4 + 8 * n_costs
+    next_len = struct.Struct(f"<{_pad(off, 4)}xI")
+    return ids, discrete, scalars, next_len
+
+
+def _vector(value: object, dtype: np.dtype, name: str) -> np.ndarray:
+    a = np.ascontiguousarray(value, dtype=dtype)
+    if a.ndim != 1:
+        raise ValueError(f"Transition.{name} must be 1-D, got shape {a.shape}")
+    return a
 
 
 def encode_transition(data: TransitionData) -> bytes:
     """:class:`~chpo_ros.messages.conversions.TransitionData` -> the serialised
     ``chpo_msgs/Transition`` (the recorder publishes and records these bytes)."""
-    parts = [CDR_LE]
-    off = 0
-    for name, kind in _TRANSITION:
-        if kind == "header":
-            sec, nanosec = _split_stamp(data.stamp_ns)
-            frame = _frame_bytes(data.frame_id)
-            pad = _pad(off, 4)
-            parts += [b"\x00" * pad, _HEAD.pack(sec, nanosec, len(frame)), frame]
-            off += pad + _HEAD.size + len(frame)
-        elif kind in _ARRAYS:
-            dtype = _ARRAYS[kind]
-            a = np.ascontiguousarray(getattr(data, name), dtype=dtype)
-            if a.ndim != 1:
-                raise ValueError(f"Transition.{name} must be 1-D, got shape {a.shape}")
-            pad = _pad(off, 4)
-            parts += [b"\x00" * pad, _U32.pack(a.shape[0])]
-            off += pad + 4
-            if a.shape[0]:
-                pad = _pad(off, dtype.itemsize)
-                parts += [b"\x00" * pad, a.tobytes()]
-                off += pad + a.nbytes
-        else:
-            s = _SCALARS[kind]
-            pad = _pad(off, s.size)
-            value = getattr(data, name)
-            value = bool(value) if kind == "bool" else (
-                float(value) if kind == "f64" else int(value))
-            parts += [b"\x00" * pad, s.pack(value)]
-            off += pad + s.size
-    return b"".join(parts)
+    obs, params = _vector(data.obs, _F32, "obs"), _vector(data.params, _F32, "params")
+    costs = _vector(data.costs, _F64, "costs")
+    next_obs = _vector(data.next_obs, _F32, "next_obs")
+    frame = _frame_bytes(data.frame_id)
+    n_obs, n_params, n_costs = obs.shape[0], params.shape[0], costs.shape[0]
+    ids, discrete, scalars, next_len = _transition_layout(len(frame), n_obs, n_params, n_costs)
+    sec, nanosec = _split_stamp(data.stamp_ns)
+    return b"".join((
+        CDR_LE, _SEQUENCE_HEAD.pack(int(data.sequence), sec, nanosec, len(frame)), frame,
+        ids.pack(int(data.episode_id), int(data.step_id), n_obs), obs.tobytes(),
+        discrete.pack(int(data.discrete), n_params), params.tobytes(),
+        scalars.pack(float(data.log_prob_discrete), float(data.log_prob_continuous),
+                     int(data.policy_version), int(data.source), float(data.reward),
+                     n_costs), costs.tobytes(),
+        next_len.pack(next_obs.shape[0]), next_obs.tobytes(),
+        _FLAGS.pack(bool(data.terminated), bool(data.truncated), bool(data.success),
+                    bool(data.fallback_applied), bool(data.action_rejected))))
 
 
 def decode_transition(buf: bytes) -> TransitionData:
     """A serialised ``chpo_msgs/Transition`` ->
     :class:`~chpo_ros.messages.conversions.TransitionData`
     (arrays are read-only views of ``buf``)."""
-    if len(buf) < _ENCAPSULATION or buf[:2] != CDR_LE[:2]:
-        raise ValueError("Transition: not a little-endian CDR sample")
-    values: dict[str, object] = {}
-    off = 0
     base = _ENCAPSULATION
+    if len(buf) < base + _SEQUENCE_HEAD.size or buf[:2] != CDR_LE[:2]:
+        raise ValueError("Transition: not a little-endian CDR sample")
     try:
-        for name, kind in _TRANSITION:
-            if kind == "header":
-                off += _pad(off, 4)
-                sec, nanosec, n = _HEAD.unpack_from(buf, base + off)
-                start = base + off + _HEAD.size
-                if n < 1 or start + n > len(buf) or buf[start + n - 1] != 0:
-                    raise ValueError("bad header.frame_id")
-                values["frame_id"] = buf[start:start + n - 1].decode()
-                values["stamp_ns"] = sec * 1_000_000_000 + nanosec
-                off += _HEAD.size + n
-            elif kind in _ARRAYS:
-                dtype = _ARRAYS[kind]
-                off += _pad(off, 4)
-                (n,) = _U32.unpack_from(buf, base + off)
-                off += 4
-                values[name], off = _read_array(buf, dtype, n, off)
-            else:
-                s = _SCALARS[kind]
-                off += _pad(off, s.size)
-                (values[name],) = s.unpack_from(buf, base + off)
-                off += s.size
+        sequence, sec, nanosec, n = _SEQUENCE_HEAD.unpack_from(buf, base)
+        start = base + _SEQUENCE_HEAD.size
+        if n < 1 or start + n > len(buf) or buf[start + n - 1] != 0:
+            raise ValueError("bad header.frame_id")
+        frame = buf[start:start + n - 1].decode()
+        off = _SEQUENCE_HEAD.size + n
+        off += _pad(off, 8)
+        episode_id, step_id, n_obs = _IDS_LEN.unpack_from(buf, base + off)
+        obs, off = _read_array(buf, _F32, n_obs, off + 16)
+        off += _pad(off, 4)
+        discrete, n_params = _TRANSITION_DISCRETE.unpack_from(buf, base + off)
+        params, off = _read_array(buf, _F32, n_params, off + _TRANSITION_DISCRETE.size)
+        off += _pad(off, 8)
+        lp_d, lp_c, version, source = _TRANSITION_ACTION.unpack_from(buf, base + off)
+        off += _TRANSITION_ACTION.size
+        off += _pad(off, 8)
+        reward, n_costs = _TRANSITION_REWARD.unpack_from(buf, base + off)
+        costs, off = _read_array(buf, _F64, n_costs, off + _TRANSITION_REWARD.size)
+        off += _pad(off, 4)
+        (n_next,) = _U32.unpack_from(buf, base + off)
+        next_obs, off = _read_array(buf, _F32, n_next, off + _U32.size)
+        flags = _FLAGS.unpack_from(buf, base + off)
     except (struct.error, ValueError) as err:
         raise ValueError(f"Transition: truncated sample ({err})") from None
-    return TransitionData(**values)  # type: ignore[arg-type]
+    return TransitionData(sequence, episode_id, step_id, obs, discrete, params, lp_d, lp_c,
+                          version, source, reward, costs, next_obs, *flags, sec * 1_000_000_000
+                          + nanosec, frame)
