@@ -206,7 +206,7 @@ def decode_action(buf: bytes, *, num_params: int | None = None) -> ActionData:
 # policy_version (u32), source (u8), reward (f64), costs (f64[]), next_obs (f32[]),
 # terminated, truncated, success, fallback_applied, action_rejected (bool).
 # The recorder encodes and the learner decodes one per env step, so both walk cached
-# structs, as the other two messages do (a loop over the field list cost 28 / 22 us per
+# structs, as the other two messages do (a loop over the field list cost 22 / 20 us per
 # sample against about 6 / 9 us: docs/ros_performance.md, 2026-12-17).
 _SEQUENCE_HEAD = struct.Struct("<QiII")  # sequence, stamp.sec, stamp.nanosec, len(frame_id)
 _TRANSITION_DISCRETE = struct.Struct("<iI")  # discrete, len(params): 4-aligned after obs
