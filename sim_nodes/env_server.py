@@ -145,7 +145,7 @@ class EnvServerNode(ChpoNode):
             qos_overriding_options=itf.QOS_OVERRIDES, raw=True)
         self.watch_senders(itf.ACTION)
         self.reset_srv = self.create_service(ResetTask, itf.RESET_SERVICE, self._on_reset)
-        self.spec_pub.publish(build_task_spec(spec, self._now_ns()))
+        self.spec_pub.publish(build_task_spec(spec, self.now_ns()))
 
         self._step_timer: Any = None
         self._finish_timer: Any = None
@@ -168,15 +168,12 @@ class EnvServerNode(ChpoNode):
             "observation subscriber(s)")
 
     # -- helpers ----------------------------------------------------------------------------
-    def _now_ns(self) -> int:
-        return self.get_clock().now().nanoseconds
-
     def _publish(self, items: Iterable[ObservationData], as_message: bool = False
                  ) -> Observation | None:
         """Publish ``items`` (serialised by ``chpo_ros.messages.wire``); with ``as_message``
         the last one is also returned as a message (the ``reset_task`` response)."""
         msg = None
-        stamp = self._now_ns()
+        stamp = self.now_ns()
         for data in items:
             data = data._replace(stamp_ns=stamp, frame_id=self.frame_id)
             sample = encode_observation(data)

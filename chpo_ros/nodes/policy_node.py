@@ -455,7 +455,7 @@ class PolicyNode(ChpoNode):
         self._publish(answers)
 
     def _publish(self, answers: list[tuple[int, ActionData]]) -> None:
-        stamp = self.get_clock().now().nanoseconds
+        stamp = self.now_ns()
         for i, action in answers:
             env = self.envs[i]
             env.pub.publish(encode_action(action._replace(stamp_ns=stamp, frame_id=env.name)))

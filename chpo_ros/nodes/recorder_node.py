@@ -222,7 +222,7 @@ class RecorderNode(ChpoNode):
 
     def _emit(self, env: _Env, joined: list[tuple[Any, Any, Any]]) -> None:
         for obs, action, next_obs in joined:
-            stamp = self.get_clock().now().nanoseconds
+            stamp = self.now_ns()
             sample = encode_transition(join_transition_data(
                 obs, action, next_obs, self.sequence, fallback=env.fallback, stamp_ns=stamp))
             self.sequence += 1

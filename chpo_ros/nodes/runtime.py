@@ -68,9 +68,17 @@ class ChpoNode(Node):
             description=f"Executor used by this node's process, one of {list(EXECUTORS)}.",
             type=ParameterType.PARAMETER_STRING, read_only=True)
         self.declare_parameter("executor", DEFAULT_EXECUTOR, desc)
+        self._clock_handle = self.get_clock().handle
         self.senders = SenderWatch()
         """Publishers of the topics this node expects one sender on (``watch_senders``)."""
         self._sender_timer: Any = None
+
+    def now_ns(self) -> int:
+        """``get_clock().now().nanoseconds`` (ROS time, simulated time included), read from
+        the clock's handle: building rclpy's ``Time`` object costs 2.5x as much, and the
+        per-step path stamps three messages a step (docs/ros_performance.md, 2026-12-17)."""
+        with self._clock_handle:
+            return self._clock_handle.get_now().nanoseconds
 
     def watch_senders(self, topic: str) -> None:
         """Poll the publishers of ``topic`` (it must have one) and log a second one."""
