@@ -30,6 +30,7 @@ from rclpy.duration import Duration
 from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 
 from chpo_ros.logic.senders import Sender, SenderWatch, gid_hex
@@ -38,11 +39,9 @@ EXECUTORS = ("single", "events")
 DEFAULT_EXECUTOR = "events"
 """Every node's default: rclpy's EventsExecutor (C++ dispatch; about 40 % less CPU per message
 than SingleThreadedExecutor, whose every spin_once rebuilds its wait set in Python)."""
-SPIN_STEP_S = 0.1
 CHECK_PERIOD_S = 0.02
-"""How long :func:`run_nodes` spins between its stop checks while events keep coming (with
-the EventsExecutor ``spin_once`` handles one event; checking after every one cost ~3-4 % of
-a composed graph's CPU, py-spy). A node that finishes ends the wait at once."""
+"""How long :func:`run_nodes` spins between its stop checks. A node that finishes ends the
+wait at once."""
 FLUSH_TIMEOUT_S = 5.0
 """How long a stopping node waits for its subscribers to acknowledge what it published.
 Longer than Fast DDS's default heartbeat period (3 s; chpo-launch's profile makes it 0.1 s):
@@ -165,25 +164,29 @@ def run_nodes(nodes: Sequence[ChpoNode], executor: Executor, stop: Callable[[], 
               done: Callable[[], bool] | None = None) -> None:
     """Spin ``nodes`` in bounded steps until ``stop()``, the context ends, or ``done()``
     (default: any node is ``finished``); then call every node's ``on_stop``."""
-    finished_now = [False]
+    # Each spin runs until ``wake`` completes: every CHECK_PERIOD_S (a timer), or when a node
+    # finishes. (With the EventsExecutor ``spin_once`` handles one event and then asks the
+    # Python context ``ok()``: that return to Python after every event cost ~5 us per event,
+    # ~4 % of a composed lockstep graph's CPU, 2026-12-17. ``spin_until_future_complete``
+    # dispatches them all in C++; its own timeout is not honoured while events keep coming,
+    # hence the timer.)
+    wake: list[Future] = [Future()]
 
-    def note_finished() -> None:
-        finished_now[0] = True
+    def end_spin() -> None:
+        wake[0].set_result(True)
 
     for node in nodes:
         executor.add_node(node)
-        node.on_finished = note_finished
+        node.on_finished = end_spin
     if done is None:
         def done() -> bool:
             return any(n.finished for n in nodes)
     context = nodes[0].context
+    check_timer = nodes[0].create_timer(CHECK_PERIOD_S, end_spin)
     while not stop() and context.ok() and not done():
-        until = time.monotonic() + CHECK_PERIOD_S  # CHECK_PERIOD_S says why not every event
-        finished_now[0] = False
-        while True:
-            executor.spin_once(timeout_sec=SPIN_STEP_S)
-            if finished_now[0] or time.monotonic() >= until:
-                break
+        wake[0] = Future()
+        executor.spin_until_future_complete(wake[0], timeout_sec=CHECK_PERIOD_S)
+    nodes[0].destroy_timer(check_timer)
 
     def spin(seconds: float) -> None:
         deadline = time.monotonic() + seconds
