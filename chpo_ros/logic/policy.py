@@ -427,16 +427,21 @@ class PolicyLogic:
     def _answer(self, envs: list[int]) -> list[tuple[int, ActionData]]:
         rows = [self._pending[i] for i in envs]
         assert all(r is not None for r in rows)
-        obs = np.stack([r.obs for r in rows])  # type: ignore[union-attr]
+        # np.stack's array (the rows have obs_dim values each: admit checked), in one C call
+        # instead of np.stack's Python wrapper; per step in lockstep.
+        obs = np.array([r.obs for r in rows])  # type: ignore[union-attr]
         out: ActorSample = self.actor.act(obs, self.deterministic, self._draws)
         self.stats.act_calls += 1
+        # the batch's Python ints and floats at once (the values int() / float() of each
+        # element give)
+        ks, log_d, log_c = (out.k.tolist(), out.log_prob_discrete.tolist(),
+                            out.log_prob_continuous.tolist())
         answers = []
         for j, (i, row) in enumerate(zip(envs, rows, strict=True)):
             assert row is not None
             e, k = int(row.episode_id), int(row.step_id)
-            answers.append((i, ActionData(
-                e, k, int(out.k[j]), out.p[j], float(out.log_prob_discrete[j]),
-                float(out.log_prob_continuous[j]), self.version, SOURCE_POLICY)))
+            answers.append((i, ActionData(e, k, ks[j], out.p[j], log_d[j], log_c[j],
+                                          self.version, SOURCE_POLICY)))
             self._pending[i] = None
             self._last[i] = (e, k, self.version)
             self.used[i] += 1
