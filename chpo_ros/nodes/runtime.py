@@ -1,8 +1,8 @@
 """What every node's ``main(args=None)`` shares: init, a bounded spin loop, a clean SIGTERM.
 
 rclpy's own signal handlers are replaced by ones that only set a flag, and the loop spins in
-bounded ``spin_once`` steps, so SIGTERM / SIGINT always stop a node within ~0.1 s (a blocking
-``spin()`` cannot be interrupted once rclpy's handlers are off). On stop, a node
+bounded steps (``CHECK_PERIOD_S``), so SIGTERM / SIGINT always stop a node within ~0.1 s (a
+blocking ``spin()`` cannot be interrupted once rclpy's handlers are off). On stop, a node
 gets :meth:`ChpoNode.on_stop` with a bounded spin function to drain what is already queued
 (the recorder writes the last transitions), then waits (bounded) until its subscribers have
 acknowledged everything it published, before the context shuts down.
@@ -168,8 +168,10 @@ def run_nodes(nodes: Sequence[ChpoNode], executor: Executor, stop: Callable[[], 
     # finishes. (With the EventsExecutor ``spin_once`` handles one event and then asks the
     # Python context ``ok()``: that return to Python after every event cost ~5 us per event,
     # ~4 % of a composed lockstep graph's CPU, 2026-12-17. ``spin_until_future_complete``
-    # dispatches them all in C++; its own timeout is not honoured while events keep coming,
-    # hence the timer.)
+    # dispatches them all in C++; its own timeout is not honoured while events keep coming
+    # (rclpy 7.1: a lockstep graph never returned), hence the timer. The timer is never
+    # reset, unlike the per-step timer resets once seen to disturb the EventsExecutor's
+    # timers, docs/ros_performance.md, "Executors".)
     wake: list[Future] = [Future()]
 
     def end_spin() -> None:
