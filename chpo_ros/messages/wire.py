@@ -294,9 +294,9 @@ def decode_transition(buf: bytes) -> TransitionData:
         off += _pad(off, 4)
         (n_next,) = _U32.unpack_from(buf, base + off)
         next_obs, off = _read_array(buf, _F32, n_next, off + _U32.size)
-        flags = _FLAGS.unpack_from(buf, base + off)
+        terminated, truncated, success, fallback, rejected = _FLAGS.unpack_from(buf, base + off)
     except (struct.error, ValueError) as err:
         raise ValueError(f"Transition: truncated sample ({err})") from None
     return TransitionData(sequence, episode_id, step_id, obs, discrete, params, lp_d, lp_c,
-                          version, source, reward, costs, next_obs, *flags, sec * 1_000_000_000
-                          + nanosec, frame)
+                          version, source, reward, costs, next_obs, terminated, truncated,
+                          success, fallback, rejected, sec * 1_000_000_000 + nanosec, frame)

@@ -166,8 +166,8 @@ def run_nodes(nodes: Sequence[ChpoNode], executor: Executor, stop: Callable[[], 
     (default: any node is ``finished``); then call every node's ``on_stop``."""
     # Each spin runs until ``wake`` completes: every CHECK_PERIOD_S (a timer), or when a node
     # finishes. (With the EventsExecutor ``spin_once`` handles one event and then asks the
-    # Python context ``ok()``: that return to Python after every event cost ~5 us per event,
-    # ~4 % of a composed lockstep graph's CPU, 2026-12-17. ``spin_until_future_complete``
+    # Python context ``ok()``: that return to Python cost ~5 us per event, 50 against 40 us
+    # of CPU per round trip of two nodes in one process, 2026-12-17. ``spin_until_future_complete``
     # dispatches them all in C++; its own timeout is not honoured while events keep coming
     # (rclpy 7.1: a lockstep graph never returned), hence the timer. The timer is never
     # reset, unlike the per-step timer resets once seen to disturb the EventsExecutor's
