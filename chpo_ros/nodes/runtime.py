@@ -1,8 +1,8 @@
 """What every node's ``main(args=None)`` shares: init, a bounded spin loop, a clean SIGTERM.
 
 rclpy's own signal handlers are replaced by ones that only set a flag, and the loop spins in
-bounded ``spin_once`` steps, so SIGTERM / SIGINT always stop a node within ~0.1 s (a blocking
-``spin()`` cannot be interrupted once rclpy's handlers are off). On stop, a node
+bounded steps (``CHECK_PERIOD_S``), so SIGTERM / SIGINT always stop a node within ~0.1 s (a
+blocking ``spin()`` cannot be interrupted once rclpy's handlers are off). On stop, a node
 gets :meth:`ChpoNode.on_stop` with a bounded spin function to drain what is already queued
 (the recorder writes the last transitions), then waits (bounded) until its subscribers have
 acknowledged everything it published, before the context shuts down.
@@ -30,6 +30,7 @@ from rclpy.duration import Duration
 from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 
 from chpo_ros.logic.senders import Sender, SenderWatch, gid_hex
@@ -38,11 +39,9 @@ EXECUTORS = ("single", "events")
 DEFAULT_EXECUTOR = "events"
 """Every node's default: rclpy's EventsExecutor (C++ dispatch; about 40 % less CPU per message
 than SingleThreadedExecutor, whose every spin_once rebuilds its wait set in Python)."""
-SPIN_STEP_S = 0.1
 CHECK_PERIOD_S = 0.02
-"""How long :func:`run_nodes` spins between its stop checks while events keep coming (with
-the EventsExecutor ``spin_once`` handles one event; checking after every one cost ~3-4 % of
-a composed graph's CPU, py-spy). A node that finishes ends the wait at once."""
+"""How long :func:`run_nodes` spins between its stop checks. A node that finishes ends the
+wait at once."""
 FLUSH_TIMEOUT_S = 5.0
 """How long a stopping node waits for its subscribers to acknowledge what it published.
 Longer than Fast DDS's default heartbeat period (3 s; chpo-launch's profile makes it 0.1 s):
@@ -68,9 +67,17 @@ class ChpoNode(Node):
             description=f"Executor used by this node's process, one of {list(EXECUTORS)}.",
             type=ParameterType.PARAMETER_STRING, read_only=True)
         self.declare_parameter("executor", DEFAULT_EXECUTOR, desc)
+        self._clock_handle = self.get_clock().handle
         self.senders = SenderWatch()
         """Publishers of the topics this node expects one sender on (``watch_senders``)."""
         self._sender_timer: Any = None
+
+    def now_ns(self) -> int:
+        """``get_clock().now().nanoseconds`` (ROS time, simulated time included), read from
+        the clock's handle: building rclpy's ``Time`` object costs 2.5x as much, and the
+        per-step path stamps three messages a step (docs/ros_performance.md, 2026-12-17)."""
+        with self._clock_handle:
+            return self._clock_handle.get_now().nanoseconds
 
     def watch_senders(self, topic: str) -> None:
         """Poll the publishers of ``topic`` (it must have one) and log a second one."""
@@ -157,25 +164,31 @@ def run_nodes(nodes: Sequence[ChpoNode], executor: Executor, stop: Callable[[], 
               done: Callable[[], bool] | None = None) -> None:
     """Spin ``nodes`` in bounded steps until ``stop()``, the context ends, or ``done()``
     (default: any node is ``finished``); then call every node's ``on_stop``."""
-    finished_now = [False]
+    # Each spin runs until ``wake`` completes: every CHECK_PERIOD_S (a timer), or when a node
+    # finishes. (With the EventsExecutor ``spin_once`` handles one event and then asks the
+    # Python context ``ok()``: that return to Python cost ~5 us per event, 50 against 40 us
+    # of CPU per round trip of two nodes in one process, 2026-12-17. ``spin_until_future_complete``
+    # dispatches them all in C++; its own timeout is not honoured while events keep coming
+    # (rclpy 7.1: a lockstep graph never returned), hence the timer. The timer is never
+    # reset, unlike the per-step timer resets once seen to disturb the EventsExecutor's
+    # timers, docs/ros_performance.md, "Executors".)
+    wake: list[Future] = [Future()]
 
-    def note_finished() -> None:
-        finished_now[0] = True
+    def end_spin() -> None:
+        wake[0].set_result(True)
 
     for node in nodes:
         executor.add_node(node)
-        node.on_finished = note_finished
+        node.on_finished = end_spin
     if done is None:
         def done() -> bool:
             return any(n.finished for n in nodes)
     context = nodes[0].context
+    check_timer = nodes[0].create_timer(CHECK_PERIOD_S, end_spin)
     while not stop() and context.ok() and not done():
-        until = time.monotonic() + CHECK_PERIOD_S  # CHECK_PERIOD_S says why not every event
-        finished_now[0] = False
-        while True:
-            executor.spin_once(timeout_sec=SPIN_STEP_S)
-            if finished_now[0] or time.monotonic() >= until:
-                break
+        wake[0] = Future()
+        executor.spin_until_future_complete(wake[0], timeout_sec=CHECK_PERIOD_S)
+    nodes[0].destroy_timer(check_timer)
 
     def spin(seconds: float) -> None:
         deadline = time.monotonic() + seconds
