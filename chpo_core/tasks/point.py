@@ -273,21 +273,15 @@ class PointTask(HybridTask[PointState]):
         return per_zone.reshape(len(pos), -1)
 
     def observe(self, state: PointState, dtype: type = np.float64) -> np.ndarray:
-        """The reference's 10 values, then ``(zx_i - x, zy_i - y)`` per zone (docs/tasks.md)."""
-        n = state.x.shape[0]
+        """The reference's 10 values, then the zones as ``zone_obs`` says (docs/tasks.md)."""
         if self.zone_obs == "geometry" and self.num_zones:
-            obs_g: np.ndarray = np.empty((n, NUM_BASE_OBS + 4 * self.num_zones), dtype=dtype)
-            obs_g[:, 0] = state.x
-            obs_g[:, 1] = state.y
-            obs_g[:, 2] = state.v
-            obs_g[:, 3] = state.cos_theta
-            obs_g[:, 4] = state.sin_theta
-            obs_g[:, 5:7] = state.target
-            obs_g[:, 7] = state.dist
-            obs_g[:, 8] = state.dist <= TARGET_RADIUS
-            obs_g[:, 9] = state.step / self.max_step
-            obs_g[:, NUM_BASE_OBS:] = self._zone_geometry(state)
-            return obs_g
+            base = self._observe_offsets(state, dtype)[:, :NUM_BASE_OBS]
+            return np.concatenate([base, self._zone_geometry(state).astype(dtype)], axis=1)
+        return self._observe_offsets(state, dtype)
+
+    def _observe_offsets(self, state: PointState, dtype: type) -> np.ndarray:
+        """The reference's 10 values, then ``(zx_i - x, zy_i - y)`` per zone."""
+        n = state.x.shape[0]
         # Built as rows of an (obs_dim, N) buffer: each row write is one contiguous
         # (casting) copy, where the column writes of an (N, obs_dim) array are strided and
         # two to four times slower; one transposing copy at the end gives (N, obs_dim).
