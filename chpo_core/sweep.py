@@ -693,15 +693,21 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
         engine = ray_engine
     say(f"backend {backend}" + (f" at {ray_address}" if ray_address else "")
         + f", {slots} at a time")
-    return _schedule(sweep, out, todo, engine, slots, done, say)
+    measured = [(spec, float(summary["train_seconds"])) for spec in sweep.runs
+                if status[spec.name] == "done"
+                and (summary := finished_summary(out / spec.name, spec, sweep.eval)) is not None
+                and isinstance(summary.get("train_seconds"), (int, float))]
+    return _schedule(sweep, out, todo, engine, slots, done, say, measured)
 
 
 def _schedule(sweep: Sweep, out: Path, todo: list[RunSpec], engine: Backend, slots: int,
-              done: int, say: Callable[[str], None]) -> list[RunSpec]:
-    """Keep ``slots`` runs going, in grid order; a line per run that ends."""
+              done: int, say: Callable[[str], None],
+              measured: Sequence[tuple[RunSpec, float]] = ()) -> list[RunSpec]:
+    """Keep ``slots`` runs going, in grid order; a line per run that ends. ``measured``: the
+    runs finished before, with their training seconds, for the ETA's rates."""
     pending = deque(todo)
     running: dict[Any, tuple[RunSpec, float]] = {}
-    finished: list[tuple[RunSpec, float]] = []
+    finished: list[tuple[RunSpec, float]] = list(measured)
     failed: list[RunSpec] = []
     settings = dataclasses.asdict(sweep.eval)
     try:
