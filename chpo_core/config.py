@@ -265,9 +265,10 @@ class CommonConfig:
     (None: the task's default, 'inside')."""
     zone_layout: str = spec("uniform", choices=LAYOUTS)
     """Zone placement: 'uniform' (the paper's Table 1) or 'blocking' (one zone on the path)."""
-    zone_obs: str = spec("offsets", choices=("offsets", "geometry"))
-    """How the observation shows the zones: 'offsets' (centre minus position, placement order)
-    or 'geometry' (nearest first, with each zone's clearance and the straight path's)."""
+    zone_obs: str = spec("offsets", choices=("offsets", "geometry", "lidar"))
+    """How the observation shows the zones: 'offsets' (centre minus position, placement order),
+    'geometry' (nearest first, with each zone's clearance and the straight path's) or 'lidar'
+    (16 egocentric bins, each the proximity of the nearest zone edge that way)."""
     num_actuators: int = 4
     """HardMove's n (K = 2^n discrete actions)."""
     speed_limit: float | None = None

@@ -129,5 +129,40 @@ def test_geometry_zone_observation_lists_zones_nearest_first():
     assert np.allclose(np.linalg.norm(zones_[..., :2], axis=2) - task.zone_radius, zones_[..., 2])
     assert np.all(zones_[..., 3] <= zones_[..., 2] + 1e-12)  # the segment starts at the agent
     assert np.all((obs >= task.spec.obs_low - 1e-6) & (obs <= task.spec.obs_high + 1e-6))
-    with pytest.raises(ValueError, match="zone_obs must be 'offsets' or 'geometry', got 'x'"):
+    with pytest.raises(ValueError, match=r"zone_obs must be one of .*'lidar'.*, got 'x'"):
         make_task("moving", zone_obs="x")
+
+
+def test_lidar_zone_observation_bins_proximity_around_the_heading():
+    # zone_obs="lidar": 16 bins around the heading, each the proximity of the nearest zone
+    # edge that way (1 - clearance / 0.5, clipped to [0, 1]), shared linearly between the two
+    # bins around a zone's bearing.
+    from chpo_core.tasks.point import LIDAR_BINS, LIDAR_RANGE
+
+    task = make_task("moving", num_zones=3, zone_obs="lidar")
+    assert task.spec.obs_dim == 10 + LIDAR_BINS
+    env = HybridVectorEnv(task, 2)
+    env.reset(seed=0)
+    width = 2 * np.pi / LIDAR_BINS
+    r = task.zone_radius
+    # Env 0 faces +y (theta = pi/2) at the origin. Zone 0 dead ahead with clearance 0.1;
+    # zone 1 behind, at a bearing half-way between bins 8 and 9, clearance 0.3; zone 2
+    # dropped. Env 1 sits inside zone 0.
+    theta = np.array([np.pi / 2, 0.0])
+    s = env.state._replace(
+        x=np.zeros(2), y=np.zeros(2), theta=theta, cos_theta=np.cos(theta),
+        sin_theta=np.sin(theta),
+        zone_x=np.array([[0.0, (0.3 + r) * np.cos(np.pi / 2 + 8.5 * width), 5.0], [0.0, 9, 9]]),
+        zone_y=np.array([[0.1 + r, (0.3 + r) * np.sin(np.pi / 2 + 8.5 * width), 5.0],
+                         [0.05, 9, 9]]),
+        zone_valid=np.array([[True, True, False], [True, True, True]]),
+    )
+    lidar = task.observe(s)[:, 10:]
+    expected = np.zeros((2, LIDAR_BINS))
+    expected[0, 0] = 1 - 0.1 / LIDAR_RANGE
+    expected[0, 8] = expected[0, 9] = 0.5 * (1 - 0.3 / LIDAR_RANGE)
+    expected[1, 4] = 1.0  # inside: full proximity, the bearing +y is bin 4 for heading 0
+    assert np.allclose(lidar, expected, atol=1e-12)
+    obs = HybridVectorEnv(task, 256).reset(seed=1)[0]
+    assert np.all((obs >= task.spec.obs_low - 1e-6) & (obs <= task.spec.obs_high + 1e-6))
+    assert obs[:, 10:].max() > 0.5  # some zone is near some agent

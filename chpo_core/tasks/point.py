@@ -29,6 +29,12 @@ TARGET_SPAWN = 0.9
 """Target centre ~ U([-0.9, 0.9]^2)."""
 STEP_PENALTY = 0.001
 NUM_BASE_OBS = 10
+LIDAR_BINS = 16
+"""``zone_obs="lidar"``: angular bins around the heading (Safety-Gymnasium's hazard lidar
+uses 16 as well)."""
+LIDAR_RANGE = 0.5
+"""``zone_obs="lidar"``: a zone edge farther than this shows 0 (about 50 steps at speed 2)."""
+ZONE_OBS = ("offsets", "geometry", "lidar")
 
 
 class PointState(NamedTuple):
@@ -93,7 +99,10 @@ class PointTask(HybridTask[PointState]):
     zone_obs: str = "offsets"
     """``"offsets"``: each zone centre minus the position, in placement order; ``"geometry"``:
     the zones nearest first, each as its offset, its clearance (distance to the centre minus
-    the radius) and the clearance of the straight segment agent -> target (4 values a zone)."""
+    the radius) and the clearance of the straight segment agent -> target (4 values a zone);
+    ``"lidar"``: ``LIDAR_BINS`` values around the heading, each the proximity of the nearest
+    zone edge in that direction (Safety-Gymnasium's egocentric hazard lidar), in place of
+    the offsets."""
 
     name: ClassVar[str]
     max_step: ClassVar[int]
@@ -104,8 +113,8 @@ class PointTask(HybridTask[PointState]):
     auto-reset write them once. Sliding, where they differ, resets ``phi`` to 0."""
 
     def __post_init__(self) -> None:
-        if self.zone_obs not in ("offsets", "geometry"):
-            raise ValueError(f"zone_obs must be 'offsets' or 'geometry', got {self.zone_obs!r}")
+        if self.zone_obs not in ZONE_OBS:
+            raise ValueError(f"zone_obs must be one of {ZONE_OBS}, got {self.zone_obs!r}")
         if not isinstance(self.num_zones, (int, np.integer)) or self.num_zones < 0:
             raise ValueError(f"num_zones must be an integer >= 0, got {self.num_zones!r}")
         if self.cost_mode not in zones.COST_MODES:
@@ -169,13 +178,16 @@ class PointTask(HybridTask[PointState]):
             far = 2 * offset
             low += [-offset, -offset, -self.zone_radius, -self.zone_radius] * self.num_zones
             high += [offset, offset, far, far] * self.num_zones
+        elif self.zone_obs == "lidar":
+            low += [0.0] * self._zone_obs_dim
+            high += [1.0] * self._zone_obs_dim
         else:
             low += [-offset] * (2 * self.num_zones)
             high += [offset] * (2 * self.num_zones)
         k, p = self.fallback_action()
         return TaskSpec(
             name=self.name,
-            obs_dim=NUM_BASE_OBS + self._values_per_zone * self.num_zones,
+            obs_dim=NUM_BASE_OBS + self._zone_obs_dim,
             num_discrete=self.num_discrete,
             num_params=self.num_params,
             param_mask=self.param_mask(),
@@ -252,8 +264,33 @@ class PointTask(HybridTask[PointState]):
         return StepOutput(new_state, reward, cost, terminated, info)
 
     @property
-    def _values_per_zone(self) -> int:
-        return 4 if self.zone_obs == "geometry" else 2
+    def _zone_obs_dim(self) -> int:
+        """How many values the observation gives the zones (none without zones)."""
+        if not self.num_zones:
+            return 0
+        if self.zone_obs == "lidar":
+            return LIDAR_BINS
+        return (4 if self.zone_obs == "geometry" else 2) * self.num_zones
+
+    def _zone_lidar(self, state: PointState) -> np.ndarray:
+        """``(N, LIDAR_BINS)``: bin ``b`` looks along ``theta + 2 pi b / LIDAR_BINS``.
+
+        A zone contributes its proximity ``clip(1 - clearance / LIDAR_RANGE, 0, 1)`` (1 from
+        inside it) to the two bins around its bearing, weighted linearly by how close its
+        bearing is to each bin's direction, so the observation is continuous in the state
+        (Safety-Gymnasium's "alias" lidar); a bin shows the largest contribution.
+        """
+        off_x = state.zone_x - state.x[:, None]
+        off_y = state.zone_y - state.y[:, None]
+        clear = np.sqrt(off_x * off_x + off_y * off_y) - self.zone_radius
+        proximity = np.clip(1.0 - clear / LIDAR_RANGE, 0.0, 1.0)
+        proximity[~state.zone_valid] = 0.0
+        bearing = np.arctan2(off_y, off_x) - state.theta[:, None]
+        width = 2 * math.pi / LIDAR_BINS
+        centres = width * np.arange(LIDAR_BINS)
+        diff = np.remainder(bearing[..., None] - centres + math.pi, 2 * math.pi) - math.pi
+        weight = np.clip(1.0 - np.abs(diff) / width, 0.0, 1.0)
+        return (proximity[..., None] * weight).max(axis=1)
 
     def _zone_geometry(self, state: PointState) -> np.ndarray:
         """``(N, 4 Z)``: per zone, nearest first, its offset, clearance and the clearance of
@@ -277,6 +314,9 @@ class PointTask(HybridTask[PointState]):
         if self.zone_obs == "geometry" and self.num_zones:
             base = self._observe_offsets(state, dtype)[:, :NUM_BASE_OBS]
             return np.concatenate([base, self._zone_geometry(state).astype(dtype)], axis=1)
+        if self.zone_obs == "lidar" and self.num_zones:
+            base = self._observe_offsets(state, dtype)[:, :NUM_BASE_OBS]
+            return np.concatenate([base, self._zone_lidar(state).astype(dtype)], axis=1)
         return self._observe_offsets(state, dtype)
 
     def _observe_offsets(self, state: PointState, dtype: type) -> np.ndarray:
