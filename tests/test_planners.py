@@ -55,6 +55,15 @@ def test_controller_policy_rejects_an_unknown_planner():
         controller_policy(make_task("moving"), planner="astar")
 
 
+@pytest.mark.parametrize("zone_obs", ["geometry", "lidar"])
+def test_controllers_refuse_a_zone_observation_without_offsets(zone_obs):
+    # They read the zone centres from the offsets; another layout would be misread.
+    task = make_task("moving", zone_obs=zone_obs)
+    with pytest.raises(ValueError, match=f"zone_obs must be 'offsets', got '{zone_obs}'"):
+        controller_policy(task)
+    controller_policy(task, avoid_zones=False)  # the straight line reads no zone
+
+
 def test_graph_controller_avoids_where_the_detour_pays():
     # Moving with 12 zones: the one-waypoint detour still pays on the episodes where it
     # cannot find a clear waypoint; the graph controller pays less at about the same reward.

@@ -70,15 +70,36 @@ def _segment_gap(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[float, np
     return float(np.linalg.norm(c - closest)), closest
 
 
+def _path_clear(a: np.ndarray, b: np.ndarray, centres: np.ndarray, clear: float) -> bool:
+    """Whether segment ``ab`` keeps more than ``clear`` from every ``(M, 2)`` centre."""
+    if not len(centres):
+        return True
+    ab = b - a
+    t = np.clip((centres - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    gaps = np.linalg.norm(centres - (a + t[:, None] * ab), axis=1)
+    return bool(np.all(gaps > clear))
+
+
+def check_controller_args(task: Any, avoid_zones: bool, planner: str) -> None:
+    """Refuse a planner name or a zone observation the controllers cannot use."""
+    if planner not in PLANNERS:
+        raise ValueError(f"planner must be one of {PLANNERS}, got {planner!r}")
+    zone_obs = getattr(task, "zone_obs", "offsets")
+    if avoid_zones and task.num_zones and zone_obs != "offsets":
+        raise ValueError("the scripted controllers read the zones from the observation's "
+                         f"offsets: zone_obs must be 'offsets', got {zone_obs!r}")
+
+
 def plan_waypoints(
     start: np.ndarray, goal: np.ndarray, zones: list[tuple[float, float]], radius: float
 ) -> list[np.ndarray]:
     """``[goal]``, or ``[waypoint, goal]`` around the first zone the straight path touches."""
     clear = radius + DETOUR_MARGIN
     centres = [np.asarray(c) for c in zones]
+    centre_array = np.asarray(zones, dtype=np.float64).reshape(-1, 2)
 
     def path_clear(a: np.ndarray, b: np.ndarray) -> bool:
-        return all(_segment_gap(a, b, c)[0] > clear for c in centres)
+        return _path_clear(a, b, centre_array, clear)
 
     if path_clear(start, goal):
         return [goal]
@@ -111,12 +132,7 @@ def plan_graph_path(
     centres = np.asarray(zones, dtype=np.float64).reshape(-1, 2)
 
     def path_clear(a: np.ndarray, b: np.ndarray) -> bool:
-        if not len(centres):
-            return True
-        ab = b - a
-        t = np.clip((centres - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
-        gaps = np.linalg.norm(centres - (a + t[:, None] * ab), axis=1)
-        return bool(np.all(gaps > clear))
+        return _path_clear(a, b, centres, clear)
 
     if path_clear(start, goal):
         return [goal]
@@ -153,8 +169,7 @@ def plan_graph_path(
 
 def plan(start: np.ndarray, goal: np.ndarray, zones: list[tuple[float, float]], radius: float,
          planner: str) -> list[np.ndarray]:
-    if planner not in PLANNERS:
-        raise ValueError(f"planner must be one of {PLANNERS}, got {planner!r}")
+    """The legs ``planner`` (checked by :func:`check_controller_args`) plans."""
     return (plan_graph_path if planner == "graph" else plan_waypoints)(start, goal, zones, radius)
 
 
@@ -162,6 +177,7 @@ class LegController:
     """Stateful scripted driver for one Moving/Sliding env (see the module docstring)."""
 
     def __init__(self, task: Moving, avoid_zones: bool = True, planner: str = "detour"):
+        check_controller_args(task, avoid_zones, planner)
         self.task = task
         self.avoid_zones = avoid_zones
         self.planner = planner
@@ -204,6 +220,7 @@ class HardMoveController:
     """Scripted one-shot mover for HardMove (see the module docstring)."""
 
     def __init__(self, task: HardMove, avoid_zones: bool = True, planner: str = "detour"):
+        check_controller_args(task, avoid_zones, planner)
         self.task = task
         self.avoid_zones = avoid_zones
         self.planner = planner
@@ -236,8 +253,7 @@ def scripted_policy(task: Any, avoid_zones: bool = True,  # type: ignore[no-unty
 
     A controller is (re)planned whenever its env shows a fresh episode (``step/max == 0``).
     """
-    if planner not in PLANNERS:
-        raise ValueError(f"planner must be one of {PLANNERS}, got {planner!r}")
+    check_controller_args(task, avoid_zones, planner)  # now, not at the first episode
     make = HardMoveController if isinstance(task, HardMove) else LegController
     controllers: dict[int, Any] = {}
 
