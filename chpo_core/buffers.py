@@ -85,11 +85,14 @@ class RolloutBuffer:
         self.next_values_reward = np.zeros(shape)
         self.next_values_costs = np.zeros((*shape, num_costs))
 
-    def finish(self, gamma: float, lam: float, cost_lam: float | None = None) -> RolloutBatch:
+    def finish(self, gamma: float, lam: float, cost_lam: float | None = None,
+               cost_gamma: float | None = None) -> RolloutBatch:
         """Compute advantages and returns for the reward and every cost; flatten.
 
-        ``cost_lam`` is the costs' GAE lambda (None: ``lam``, the same estimator for both)."""
+        ``cost_lam`` and ``cost_gamma`` are the costs' GAE lambda and discount (None: ``lam``
+        and ``gamma``, the same estimator for both)."""
         cost_lam = lam if cost_lam is None else cost_lam
+        cost_gamma = gamma if cost_gamma is None else cost_gamma
         adv_r, ret_r = compute_advantages(self.rewards, self.values_reward,
                                           self.next_values_reward, self.terminated,
                                           self.episode_end, gamma, lam)
@@ -98,7 +101,7 @@ class RolloutBuffer:
         for i in range(self.costs.shape[-1]):
             adv_c[..., i], ret_c[..., i] = compute_advantages(
                 self.costs[..., i], self.values_costs[..., i], self.next_values_costs[..., i],
-                self.terminated, self.episode_end, gamma, cost_lam)
+                self.terminated, self.episode_end, cost_gamma, cost_lam)
         b = self.steps * self.num_envs
 
         def flat(a: np.ndarray) -> np.ndarray:

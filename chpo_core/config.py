@@ -340,6 +340,11 @@ class OnPolicyConfig:
     cost_gae_lambda: float | None = spec(None, low=0, high=1)
     """GAE lambda of the cost advantages and returns (None: gae_lambda, the same estimator
     for reward and cost, as the paper)."""
+    cost_gamma: float | None = spec(None, low=0, open_low=True, high=1)
+    """Discount of the cost advantages and returns (None: gamma; OmniSafe's cost_gamma). A
+    shorter cost horizon credits a zone's cost to the few steps that led into it, and bounds
+    the cost-to-go of an agent stuck in a zone at 1 / (1 - cost_gamma); the switch always uses
+    the undiscounted episodic cost."""
     cost_value_scale: float = spec(1.0, low=0, open_low=True)
     """The cost critics regress on, and the cost advantages are computed from, this times the
     per-step cost (the switch always uses the true episodic cost): a scale that keeps cost

@@ -157,6 +157,24 @@ def test_cost_gae_lambda_changes_the_cost_advantages_only():
         tiny(cost_gae_lambda=1.5)
 
 
+def test_cost_gamma_changes_the_cost_advantages_only():
+    same, other = CHPO(tiny()), CHPO(tiny(cost_gamma=0.9))
+    for algo in (same, other):
+        algo.start_rollout()
+    batch_same, _ = same.collect_rollout()
+    batch_other, _ = other.collect_rollout()
+    np.testing.assert_array_equal(batch_same.advantages_reward, batch_other.advantages_reward)
+    buf = other.buffer
+    from chpo_core.buffers import compute_advantages
+    expected, _ = compute_advantages(buf.costs[..., 0], buf.values_costs[..., 0],
+                                     buf.next_values_costs[..., 0], buf.terminated,
+                                     buf.episode_end, 0.9, other.config.gae_lambda)
+    np.testing.assert_array_equal(batch_other.advantages_costs[:, 0], expected.reshape(-1))
+    assert not np.array_equal(batch_same.advantages_costs, batch_other.advantages_costs)
+    with pytest.raises(ValueError, match="cost_gamma"):
+        tiny(cost_gamma=0.0)
+
+
 def test_cost_step_keep_reward_removes_the_conflict_with_the_reward_gradient():
     # With A_c := A_r the cost step (-A_c) is the exact opposite of the reward step: its
     # whole actor gradient conflicts with the reward's, so the projection leaves the actors

@@ -226,7 +226,7 @@ class OnPolicyAlgorithm:
         if episodes.costs:
             self.cost_estimator.add(np.asarray(episodes.costs))
         self.recent.add(episodes)
-        return (buf.finish(cfg.gamma, cfg.gae_lambda, cfg.cost_gae_lambda),
+        return (buf.finish(cfg.gamma, cfg.gae_lambda, cfg.cost_gae_lambda, cfg.cost_gamma),
                 episodes.stats(len(self.cost_limits)))
 
     # -- 4. update -------------------------------------------------------------------------------
