@@ -133,9 +133,13 @@ def main(argv: list[str] | None = None) -> int:
     algo.collect_rollout()
     buf = algo.buffer
     steps = state["counters"]["global_step"]
-    for name, signal, values in (("reward", buf.rewards, buf.values_reward),
-                                 ("cost", buf.costs[..., 0], buf.values_costs[..., 0])):
-        g, valid = mc_returns(signal, buf.episode_end, cfg.gamma)
+    # The cost critic learns cost_value_scale x the cost, discounted by cost_gamma.
+    cost_gamma = cfg.gamma if cfg.cost_gamma is None else cfg.cost_gamma
+    for name, signal, values, gamma in (
+            ("reward", buf.rewards, buf.values_reward, cfg.gamma),
+            ("cost", cfg.cost_value_scale * buf.costs[..., 0], buf.values_costs[..., 0],
+             cost_gamma)):
+        g, valid = mc_returns(signal, buf.episode_end, gamma)
         line = (f"{Path(args.run).name} at {steps:,} steps, {name} critic: return mean "
                 f"{g[valid].mean():.3f} std {g[valid].std():.3f}, value mean "
                 f"{values[valid].mean():.3f}, explained variance "
