@@ -311,21 +311,22 @@ class PointTask(HybridTask[PointState]):
 
     def observe(self, state: PointState, dtype: type = np.float64) -> np.ndarray:
         """The reference's 10 values, then the zones as ``zone_obs`` says (docs/tasks.md)."""
-        if self.zone_obs == "geometry" and self.num_zones:
-            base = self._observe_offsets(state, dtype)[:, :NUM_BASE_OBS]
-            return np.concatenate([base, self._zone_geometry(state).astype(dtype)], axis=1)
-        if self.zone_obs == "lidar" and self.num_zones:
-            base = self._observe_offsets(state, dtype)[:, :NUM_BASE_OBS]
-            return np.concatenate([base, self._zone_lidar(state).astype(dtype)], axis=1)
-        return self._observe_offsets(state, dtype)
+        if self.zone_obs == "offsets" or not self.num_zones:
+            return self._observe_offsets(state, dtype)
+        base = self._observe_offsets(state, dtype, with_offsets=False)
+        values = self._zone_lidar(state) if self.zone_obs == "lidar" else self._zone_geometry(state)
+        return np.concatenate([base, values.astype(dtype)], axis=1)
 
-    def _observe_offsets(self, state: PointState, dtype: type) -> np.ndarray:
-        """The reference's 10 values, then ``(zx_i - x, zy_i - y)`` per zone."""
+    def _observe_offsets(self, state: PointState, dtype: type,
+                         with_offsets: bool = True) -> np.ndarray:
+        """The reference's 10 values, then (``with_offsets``) ``(zx_i - x, zy_i - y)`` per
+        zone."""
         n = state.x.shape[0]
+        num_offsets = self.num_zones if with_offsets else 0
         # Built as rows of an (obs_dim, N) buffer: each row write is one contiguous
         # (casting) copy, where the column writes of an (N, obs_dim) array are strided and
         # two to four times slower; one transposing copy at the end gives (N, obs_dim).
-        obs: np.ndarray = np.empty((NUM_BASE_OBS + 2 * self.num_zones, n), dtype=dtype)
+        obs: np.ndarray = np.empty((NUM_BASE_OBS + 2 * num_offsets, n), dtype=dtype)
         obs[0] = state.x
         obs[1] = state.y
         obs[2] = state.v
@@ -335,7 +336,7 @@ class PointTask(HybridTask[PointState]):
         obs[7] = state.dist
         np.less_equal(state.dist, TARGET_RADIUS, out=obs[8])
         np.divide(state.step, self.max_step, out=obs[9])
-        if self.num_zones:
+        if num_offsets:
             np.subtract(state.zone_x.T, state.x, out=obs[NUM_BASE_OBS::2])
             np.subtract(state.zone_y.T, state.y, out=obs[NUM_BASE_OBS + 1::2])
             # Dropped zones are rare; count_nonzero is the cheapest test for "any".
