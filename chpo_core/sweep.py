@@ -451,19 +451,26 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def collect_rows(sweep: Sweep, out: Path) -> list[dict[str, Any]]:
-    """The rows of every finished run, in grid order (whatever order they finished in)."""
+def collect_rows(sweep: Sweep, out: Path,
+                 summaries: dict[str, dict[str, Any] | None] | None = None
+                 ) -> list[dict[str, Any]]:
+    """The rows of every finished run, in grid order (whatever order they finished in).
+    ``summaries`` (run name -> finished summary or None) spares reading the folders again
+    when the caller has just read them."""
     rows = []
     for spec in sweep.runs:
-        summary = finished_summary(out / spec.name, spec, sweep.eval)
+        summary = (summaries[spec.name] if summaries is not None and spec.name in summaries
+                   else finished_summary(out / spec.name, spec, sweep.eval))
         if summary is not None:
             rows.append(result_row(spec, summary))
     return rows
 
 
-def write_results(sweep: Sweep, out: Path) -> list[dict[str, Any]]:
+def write_results(sweep: Sweep, out: Path,
+                  summaries: dict[str, dict[str, Any] | None] | None = None
+                  ) -> list[dict[str, Any]]:
     """Rewrite ``results.json`` and ``results.md`` (atomically) from the run folders."""
-    rows = collect_rows(sweep, out)
+    rows = collect_rows(sweep, out, summaries)
     write_atomic(out / "results.json", json.dumps(rows, indent=1) + "\n")
     write_atomic(out / "results.md", results_markdown(rows, sweep))
     return rows
@@ -666,10 +673,13 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     status = {spec.name: run_status(out / spec.name, spec, sweep.eval) for spec in sweep.runs}
+    # Each finished run's summary, read once for the results files and the time estimate.
+    summaries = {spec.name: finished_summary(out / spec.name, spec, sweep.eval)
+                 if status[spec.name] == "done" else None for spec in sweep.runs}
     write_atomic(out / "sweep.json", json.dumps(
         {"grid": sweep.document, "grid_keys": list(sweep.grid_keys),
          "runs": [spec.name for spec in sweep.runs]}, indent=1) + "\n")
-    write_results(sweep, out)
+    write_results(sweep, out, summaries)
     todo = [spec for spec in sweep.runs if status[spec.name] != "done"]
     done = len(sweep.runs) - len(todo)
     resume = sum(status[spec.name] == "resume" for spec in todo)
@@ -694,8 +704,7 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
     say(f"backend {backend}" + (f" at {ray_address}" if ray_address else "")
         + f", {slots} at a time")
     measured = [(spec, float(summary["train_seconds"])) for spec in sweep.runs
-                if status[spec.name] == "done"
-                and (summary := finished_summary(out / spec.name, spec, sweep.eval)) is not None
+                if (summary := summaries[spec.name]) is not None
                 and isinstance(summary.get("train_seconds"), (int, float))]
     return _schedule(sweep, out, todo, engine, slots, done, say, measured)
 
