@@ -358,8 +358,16 @@ class NumpyOps:
     def standard_normal(self, like: np.ndarray, draws: np.random.Generator) -> np.ndarray:
         return draws.standard_normal(like.shape, dtype=like.dtype)
 
+    def __init__(self) -> None:
+        self._row_index: dict[int, np.ndarray] = {}
+        """``np.arange(n)`` per batch size seen (read-only; built once, not per call)."""
+
     def pick(self, log_pi: np.ndarray, k: np.ndarray) -> np.ndarray:
-        return log_pi[np.arange(len(k)), k]
+        index = self._row_index.get(len(k))
+        if index is None:
+            index = self._row_index[len(k)] = np.arange(len(k))
+            index.setflags(write=False)
+        return log_pi[index, k]
 
     def rows(self, mask: np.ndarray, k: np.ndarray) -> np.ndarray:
         return mask.take(k, axis=0)  # mask[k], with less indexing overhead
