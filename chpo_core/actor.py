@@ -304,6 +304,10 @@ class NumpyOps:
 
     actor_rows: tuple[int, ...] | None = (DISCRETE_ACTOR, CONTINUOUS_ACTOR)
 
+    def __init__(self) -> None:
+        self._row_index: dict[int, np.ndarray] = {}
+        """``np.arange(n)`` per batch size seen (read-only; built once, not per call)."""
+
     def take(self, t: torch.Tensor, rows: tuple[int, ...] | None = None) -> np.ndarray:
         if rows is None:
             return t.detach().numpy().copy()
@@ -357,10 +361,6 @@ class NumpyOps:
 
     def standard_normal(self, like: np.ndarray, draws: np.random.Generator) -> np.ndarray:
         return draws.standard_normal(like.shape, dtype=like.dtype)
-
-    def __init__(self) -> None:
-        self._row_index: dict[int, np.ndarray] = {}
-        """``np.arange(n)`` per batch size seen (read-only; built once, not per call)."""
 
     def pick(self, log_pi: np.ndarray, k: np.ndarray) -> np.ndarray:
         index = self._row_index.get(len(k))

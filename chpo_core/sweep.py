@@ -351,9 +351,15 @@ def finished_summary(run_dir: Path, spec: RunSpec, settings: EvalSettings
 def run_status(run_dir: Path, spec: RunSpec, settings: EvalSettings) -> str:
     """``done``, ``resume`` (a checkpoint to continue from) or ``new``; a folder trained with
     another config is an error (the grid changed under it)."""
+    return _status_and_summary(run_dir, spec, settings)[0]
+
+
+def _status_and_summary(run_dir: Path, spec: RunSpec, settings: EvalSettings
+                        ) -> tuple[str, dict[str, Any] | None]:
+    """``run_status`` and, for a finished run, its summary (read once)."""
     config_path = run_dir / "config.json"
     if not config_path.exists():
-        return "new"
+        return "new", None
     try:
         stored = json.loads(config_path.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as err:
@@ -371,9 +377,10 @@ def run_status(run_dir: Path, spec: RunSpec, settings: EvalSettings) -> str:
                             for k in changed)
         raise SweepError(f"{run_dir}: trained with another config than the grid gives "
                          f"({details}); use another --out, or remove the folder to retrain it")
-    if finished_summary(run_dir, spec, settings) is not None:
-        return "done"
-    return "resume" if (run_dir / "checkpoint.pt").exists() else "new"
+    summary = finished_summary(run_dir, spec, settings)
+    if summary is not None:
+        return "done", summary
+    return ("resume" if (run_dir / "checkpoint.pt").exists() else "new"), None
 
 
 @contextlib.contextmanager
@@ -672,10 +679,12 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
         raise SweepError(f"--ray-address {ray_address} needs --backend ray")
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    status = {spec.name: run_status(out / spec.name, spec, sweep.eval) for spec in sweep.runs}
-    # Each finished run's summary, read once for the results files and the time estimate.
-    summaries = {spec.name: finished_summary(out / spec.name, spec, sweep.eval)
-                 if status[spec.name] == "done" else None for spec in sweep.runs}
+    # Each finished run's summary is read once, for its status, the results files and the
+    # time estimate.
+    found = {spec.name: _status_and_summary(out / spec.name, spec, sweep.eval)
+             for spec in sweep.runs}
+    status = {name: state for name, (state, _) in found.items()}
+    summaries = {name: summary for name, (_, summary) in found.items()}
     write_atomic(out / "sweep.json", json.dumps(
         {"grid": sweep.document, "grid_keys": list(sweep.grid_keys),
          "runs": [spec.name for spec in sweep.runs]}, indent=1) + "\n")
