@@ -312,12 +312,12 @@ class PointTask(HybridTask[PointState]):
     def observe(self, state: PointState, dtype: type = np.float64) -> np.ndarray:
         """The reference's 10 values, then the zones as ``zone_obs`` says (docs/tasks.md)."""
         if self.zone_obs == "offsets" or not self.num_zones:
-            return self._observe_offsets(state, dtype)
-        base = self._observe_offsets(state, dtype, with_offsets=False)
+            return self._reference_obs(state, dtype)
+        base = self._reference_obs(state, dtype, with_offsets=False)
         values = self._zone_lidar(state) if self.zone_obs == "lidar" else self._zone_geometry(state)
         return np.concatenate([base, values.astype(dtype)], axis=1)
 
-    def _observe_offsets(self, state: PointState, dtype: type,
+    def _reference_obs(self, state: PointState, dtype: type,
                          with_offsets: bool = True) -> np.ndarray:
         """The reference's 10 values, then (``with_offsets``) ``(zx_i - x, zy_i - y)`` per
         zone."""
