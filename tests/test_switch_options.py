@@ -200,3 +200,40 @@ def test_cost_step_keep_reward_removes_the_conflict_with_the_reward_gradient():
     assert kept < 0.05 * plain
     with pytest.raises(ValueError, match="cost_step_keep_reward"):
         tiny(cost_step_keep_reward=True, cost_step_projection=True)
+
+
+def test_the_reward_gated_warmup_takes_reward_updates_until_the_reward_or_the_deadline():
+    algo = CHPO(tiny(switch_start_reward=1.0, switch_start_deadline=0.5, total_steps=6400))
+    violated = np.array([5.0])  # far above limit 1: Algorithm 1 would take a cost update
+    algo.recent.returns.extend([0.0] * 100)
+    assert not algo.choose_branch(violated).cost_update  # reward 0 < 1: still warming up
+    algo.recent.returns.extend([1.0] * 99)  # the window's mean: 0.99, just short
+    assert not algo.choose_branch(violated).cost_update and not algo.warmup_over
+    algo = CHPO(tiny(switch_start_reward=1.0, total_steps=6400))
+    algo.recent.returns.extend([1.2] * 99)  # a window not yet full does not end it
+    assert not algo.choose_branch(violated).cost_update and not algo.warmup_over
+    algo.recent.returns.append(1.2)
+    assert algo.choose_branch(violated).cost_update and algo.warmup_over
+    algo.recent.returns.extend([-1.0] * 100)  # over for good: a reward drop does not reopen it
+    assert algo.choose_branch(violated).cost_update
+    assert not algo.choose_branch(np.array([0.5])).cost_update  # then Algorithm 1's switch
+    late = CHPO(tiny(switch_start_reward=1.0, switch_start_deadline=0.5, total_steps=6400))
+    late.global_step = 3199
+    assert not late.choose_branch(violated).cost_update
+    late.global_step = 3200  # the deadline: the warm-up ends without the reward
+    assert late.choose_branch(violated).cost_update
+    assert CHPO(tiny()).choose_branch(violated).cost_update  # off by default
+
+
+def test_the_warmup_is_logged_and_survives_a_checkpoint():
+    cfg = tiny(switch_start_reward=1.0, total_steps=6400, cost_limits=(0.0,))
+    algo = CHPO(cfg)
+    row = algo.train_epoch()
+    assert row["switch/warmup"] == 1 and row["switch/branch"] == "reward"
+    algo.warmup_over = True
+    restored = CHPO(cfg)
+    restored.load_state_dict(algo.state_dict())
+    assert restored.warmup_over
+    assert "switch/warmup" not in CHPO(tiny()).train_epoch()
+    with pytest.raises(ValueError, match="switch_start_deadline"):
+        tiny(switch_start_deadline=1.5)

@@ -14,7 +14,8 @@ episodic-cost estimate the constraint handling used and the limit), ``switch/bra
 (``reward``/``cost`` for CHPO, ``reward`` for HPO, ``lagrangian`` for the Lagrangian
 methods), ``switch/ca_ratio`` (CHPO's C/A ratio; ``0`` for HPO, ``nan`` where it does not
 apply), ``lagrange/multiplier`` (Lagrangian methods), ``losses/*`` and ``time/rollout_s``,
-``time/update_s``.
+``time/update_s``; CHPO with ``switch_start_reward`` adds ``switch/warmup`` (1 while its
+cost updates wait for the reward).
 
 :func:`start_run` is what every algorithm's constructor does first (threads, seed, task,
 cost limits, the training envs).

@@ -7,9 +7,10 @@ surrogates, both critics regressed every epoch) with CHPO's constraint module:
   undiscounted episodic cost of the episodes the current policy completed, against each
   limit plus the tolerance ``switch_margin`` (eta; annealed from ``switch_margin_initial``
   if set, :meth:`CHPO.switch_margin`, and lowered by ``switch_hysteresis`` right after a cost
-  update). The update then maximises the reward advantage (Eq. 12) when every constraint
-  holds, or the negated advantage of the most violated cost (Eq. 13) otherwise
-  (:meth:`CHPO.policy_advantage`).
+  update; with ``switch_start_reward`` set, no cost update before the policy's training
+  reward has reached it, :meth:`CHPO.end_warmup`). The update then maximises the reward
+  advantage (Eq. 12) when every constraint holds, or the negated advantage of the most
+  violated cost (Eq. 13) otherwise (:meth:`CHPO.policy_advantage`).
 * **The cost step** (:class:`CostStep`, the update's minibatch steps of an Eq. 13 epoch)
   with its options, all off by default: ``cost_advantage`` (``center``: the cost advantage
   centred, not normalised), ``cost_update_epochs`` (fewer passes), ``cost_target_kl`` (an
@@ -24,27 +25,67 @@ HPO, the paper's ablation, is the same loop with the constraint module removed
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 
-from chpo_core.algos.onpolicy import OnPolicyAlgorithm, PolicyStep
+from chpo_core.algos.onpolicy import REWARD_UPDATE, OnPolicyAlgorithm, PolicyStep
 from chpo_core.buffers import RolloutBatch
+from chpo_core.config import TrainConfig
 from chpo_core.constraint import Branch, choose_branch
 from chpo_core.losses import clipped_surrogate_loss, normalize, project_conflict
 from chpo_core.networks import REWARD_CRITIC
 from chpo_core.policy import HybridActorCritic
+from chpo_core.tasks import HybridTask
 
 
 class CHPO(OnPolicyAlgorithm):
     """CHPO on one task; see the module docstring."""
 
+    def __init__(self, config: TrainConfig, task: HybridTask[Any] | None = None):
+        super().__init__(config, task)
+        # switch_start_reward's warm-up: over for good once the reward or the deadline is
+        # reached (a checkpoint's counters keep it, so a resumed run does not re-enter it).
+        self.warmup_over = config.switch_start_reward is None
+
     # -- 3. the switch ---------------------------------------------------------------------------
     def choose_branch(self, mean_cost: np.ndarray) -> Branch:
         cfg = self.config
+        if not self.warmup_over and not self.end_warmup():
+            return REWARD_UPDATE  # warm-up: the task first, whatever the estimate
         margin = self.switch_margin()
         if self.last_cost_update:  # hysteresis: leave the cost branch only clearly inside
             margin -= cfg.switch_hysteresis
         return choose_branch(mean_cost, self.cost_limits, margin)
+
+    def end_warmup(self) -> bool:
+        """Whether the warm-up ends this epoch: the last 100 completed training episodes
+        (:attr:`recent`, full) return ``switch_start_reward`` on average, or
+        ``switch_start_deadline`` of the budget has passed."""
+        cfg = self.config
+        assert cfg.switch_start_reward is not None and cfg.total_steps is not None
+        returns = self.recent.returns
+        rewarded = (len(returns) == returns.maxlen
+                    and float(np.mean(returns)) >= cfg.switch_start_reward)
+        self.warmup_over = (rewarded
+                            or self.global_step >= cfg.switch_start_deadline * cfg.total_steps)
+        return self.warmup_over
+
+    def extra_columns(self) -> dict[str, Any]:
+        if self.config.switch_start_reward is None:
+            return {}
+        return {"switch/warmup": int(not self.warmup_over)}  # 1 while cost updates wait
+
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        state["counters"]["warmup_over"] = self.warmup_over
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        # checkpoints from before the option have no entry: no warm-up to resume
+        self.warmup_over = bool(state["counters"].get("warmup_over", True))
 
     def switch_margin(self) -> float:
         """eta of this epoch: ``switch_margin``, or its annealed schedule."""
