@@ -102,14 +102,16 @@ def _train(args: argparse.Namespace) -> int:
         return 2
     if args.resume:
         given = [f"--{f.name.replace('_', '-')}" for f in CONFIG_FIELDS
-                 if getattr(args, f.name) is not None]
+                 if getattr(args, f.name) is not None and f.name != "total_steps"]
         if given:
             print(f"chpo train: --resume takes the run's config.json; {', '.join(given)} "
-                  "would be ignored (edit config.json instead)", file=sys.stderr)
+                  "would be ignored (edit config.json instead; --total-steps N extends the "
+                  "budget)", file=sys.stderr)
             return 2
         out = Path(args.resume)
         return _run_training(lambda: train(None, out, resume=True,
-                                           progress=not args.no_progress), "train", out)
+                                           progress=not args.no_progress,
+                                           total_steps=args.total_steps), "train", out)
     if not args.out:
         print("chpo train: --out DIR is required (or --resume DIR)", file=sys.stderr)
         return 2

@@ -263,14 +263,38 @@ def _resumed_config(out: Path, state: dict[str, Any]) -> TrainConfig:
         raise RunFolderError(f"{path}: {err}") from None
 
 
+def _extended_config(config: TrainConfig, total_steps: int, state: dict[str, Any]
+                     ) -> TrainConfig:
+    """``config`` with the budget ``total_steps``, which must cover the steps the checkpoint
+    ``state`` has done. Budget-dependent schedules (CHPO's tolerance schedule and warm-up
+    deadline) are stretched with it, so such a run is not the one the new budget would give
+    from the start: a warning says so."""
+    done = int(state["counters"]["global_step"])
+    try:
+        extended = TrainConfig.from_dict({**config.to_dict(), "total_steps": total_steps})
+    except (TypeError, ValueError) as err:
+        raise RunFolderError(str(err)) from None
+    if total_steps < done:
+        raise RunFolderError(f"total_steps {total_steps} is below the {done} env steps this "
+                             "run has done")
+    if (config.switch_margin_initial is not None or config.switch_start_reward is not None
+            ) and total_steps != config.total_steps:
+        warnings.warn(f"total_steps {config.total_steps} -> {total_steps}: the tolerance "
+                      "schedule and the warm-up deadline are fractions of the budget, so "
+                      "they move with it from here on", stacklevel=3)
+    return extended
+
+
 def train(config: TrainConfig | None, out: str | Path, resume: bool = False,
           progress: bool = True, max_epochs: int | None = None,
           evaluate_at_end: bool = True, tensorboard: bool = True,
-          overwrite: bool = False) -> dict[str, Any]:
+          overwrite: bool = False, total_steps: int | None = None) -> dict[str, Any]:
     """Train (or resume) a run in ``out``; returns ``{"row": last row, "eval": summary}``.
 
     ``max_epochs`` stops early after that many epochs in total (to test resume).
     ``overwrite`` starts a new run in a folder that holds a checkpoint (else refused).
+    ``total_steps`` (with ``resume``) gives the run a new budget, at least the steps it has
+    done, and writes it to ``config.json``: a finished run trains on to it.
     """
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -283,6 +307,10 @@ def train(config: TrainConfig | None, out: str | Path, resume: bool = False,
                                  f"run there with `chpo train --out {out}`)")
         state = load_checkpoint(checkpoint)
         config = _resumed_config(out, state)
+        if total_steps is not None:
+            config = _extended_config(config, total_steps, state)
+    elif total_steps is not None:
+        raise ValueError("total_steps is for resume=True; a new run has it in its config")
     elif config is None:
         raise ValueError("config is required unless resume=True")
     elif checkpoint.exists() and not overwrite:
@@ -305,7 +333,7 @@ def train(config: TrainConfig | None, out: str | Path, resume: bool = False,
     else:
         out.mkdir(parents=True, exist_ok=True)
         log = ProgressLog(out, keep_epochs=0, tensorboard=tensorboard)
-    if state is None or not (out / CONFIG_NAME).exists():
+    if state is None or not (out / CONFIG_NAME).exists() or total_steps is not None:
         write_atomic(out / CONFIG_NAME, json.dumps(cfg.to_dict(), indent=2))
     assert cfg.total_steps is not None
     total_epochs = math.ceil(cfg.total_steps / cfg.steps_per_epoch)

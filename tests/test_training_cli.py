@@ -71,6 +71,36 @@ def test_bad_flag_value_names_the_field(tmp_path, capsys):
     assert "gamma" in capsys.readouterr().err
 
 
+def test_resume_with_a_larger_budget_equals_the_run_trained_to_it(tmp_path, capsys):
+    args = ["--task", "moving", "--seed", "2", "--no-progress", *TINY]
+    assert main(["train", "--out", str(tmp_path / "long"), "--total-steps", "384", *args]) == 0
+    assert main(["train", "--out", str(tmp_path / "short"), "--total-steps", "192", *args]) == 0
+    short = tmp_path / "short"
+    assert main(["train", "--resume", str(short), "--total-steps", "64", "--no-progress"]) == 2
+    assert "total_steps 64 is below the 192 env steps" in capsys.readouterr().err
+    assert main(["train", "--resume", str(short), "--total-steps", "384", "--gamma", "0.9",
+                 "--no-progress"]) == 2
+    assert "--gamma" in capsys.readouterr().err
+    # the finished 192-step run trains on to 384: the run a 384-step budget gives
+    assert main(["train", "--resume", str(short), "--total-steps", "384", "--no-progress"]) == 0
+    assert json.loads((short / "config.json").read_text())["total_steps"] == 384
+    long_rows, short_rows = read_rows(tmp_path / "long" / "progress.csv"), read_rows(
+        short / "progress.csv")
+    assert len(short_rows) == len(long_rows) == 6
+    for a, b in zip(long_rows, short_rows, strict=True):
+        assert {k: v for k, v in a.items() if k not in TIME_COLUMNS} == {
+            k: v for k, v in b.items() if k not in TIME_COLUMNS}
+    assert json.loads((short / "eval.json").read_text())["reward_mean"] == json.loads(
+        (tmp_path / "long" / "eval.json").read_text())["reward_mean"]
+    # a budget-dependent schedule moves with the budget: said, not hidden
+    sched = tmp_path / "sched"
+    assert main(["train", "--out", str(sched), "--algo", "chpo", "--switch-margin-initial",
+                 "3", "--total-steps", "128", *args]) == 0
+    with pytest.warns(UserWarning, match="tolerance schedule"):
+        assert main(["train", "--resume", str(sched), "--total-steps", "192",
+                     "--no-progress"]) == 0
+
+
 @pytest.mark.parametrize("task", ["moving", "parking"])
 def test_resume_equals_uninterrupted_run(tmp_path, task):
     args = ["--task", task, "--seed", "3", "--total-steps", "384", "--no-progress", *TINY]
