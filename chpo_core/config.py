@@ -373,7 +373,8 @@ class SwitchConfig:
     switch_margin_initial: float | None = None
     """Tolerance schedule: eta starts at this value and moves linearly to switch_margin over
     the first switch_margin_anneal of the budget (None: eta = switch_margin throughout), so
-    that the policy learns the task before the limit is enforced in full."""
+    that the policy learns the task before the limit is enforced in full; with
+    switch_start_reward, the schedule starts when the warm-up ends."""
     switch_margin_anneal: float = spec(0.5, low=0, open_low=True, high=1)
     """Fraction of total_steps over which eta goes from switch_margin_initial to
     switch_margin."""

@@ -237,3 +237,20 @@ def test_the_warmup_is_logged_and_survives_a_checkpoint():
     assert "switch/warmup" not in CHPO(tiny()).train_epoch()
     with pytest.raises(ValueError, match="switch_start_deadline"):
         tiny(switch_start_deadline=1.5)
+
+
+def test_after_a_warmup_the_tolerance_schedule_starts_where_it_ended():
+    algo = CHPO(tiny(switch_start_reward=1.0, switch_margin_initial=3.0, switch_margin=0.0,
+                     switch_margin_anneal=0.5, total_steps=6400))
+    algo.global_step = 1600
+    algo.recent.returns.extend([2.0] * 100)
+    assert not algo.choose_branch(np.array([3.5])).cost_update  # warm-up ends: eta 3
+    assert algo.warmup_end_step == 1600 and algo.switch_margin() == pytest.approx(3.0)
+    algo.global_step = 3200  # half the anneal (0.5 x 6400 from step 1600)
+    assert algo.switch_margin() == pytest.approx(1.5)
+    algo.global_step = 4800
+    assert algo.switch_margin() == 0.0
+    restored = CHPO(algo.config)
+    restored.load_state_dict(algo.state_dict())
+    restored.global_step = 3200
+    assert restored.switch_margin() == pytest.approx(1.5)

@@ -46,8 +46,10 @@ class CHPO(OnPolicyAlgorithm):
     def __init__(self, config: TrainConfig, task: HybridTask[Any] | None = None):
         super().__init__(config, task)
         # switch_start_reward's warm-up: over for good once the reward or the deadline is
-        # reached (a checkpoint's counters keep it, so a resumed run does not re-enter it).
+        # reached (a checkpoint's counters keep it, so a resumed run does not re-enter it);
+        # the tolerance schedule starts at the step it ended.
         self.warmup_over = config.switch_start_reward is None
+        self.warmup_end_step = 0
 
     # -- 3. the switch ---------------------------------------------------------------------------
     def choose_branch(self, mean_cost: np.ndarray) -> Branch:
@@ -70,6 +72,8 @@ class CHPO(OnPolicyAlgorithm):
                     and float(np.mean(returns)) >= cfg.switch_start_reward)
         self.warmup_over = (rewarded
                             or self.global_step >= cfg.switch_start_deadline * cfg.total_steps)
+        if self.warmup_over:
+            self.warmup_end_step = self.global_step
         return self.warmup_over
 
     def extra_columns(self) -> dict[str, Any]:
@@ -80,20 +84,24 @@ class CHPO(OnPolicyAlgorithm):
     def state_dict(self) -> dict[str, Any]:
         state = super().state_dict()
         state["counters"]["warmup_over"] = self.warmup_over
+        state["counters"]["warmup_end_step"] = self.warmup_end_step
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         super().load_state_dict(state)
         # checkpoints from before the option have no entry: no warm-up to resume
         self.warmup_over = bool(state["counters"].get("warmup_over", True))
+        self.warmup_end_step = int(state["counters"].get("warmup_end_step", 0))
 
     def switch_margin(self) -> float:
-        """eta of this epoch: ``switch_margin``, or its annealed schedule."""
+        """eta of this epoch: ``switch_margin``, or its annealed schedule (which starts when
+        the warm-up ends, if there is one: the limit is tightened from there)."""
         cfg = self.config
         if cfg.switch_margin_initial is None:
             return cfg.switch_margin
         assert cfg.total_steps is not None
-        done = min(1.0, self.global_step / (cfg.switch_margin_anneal * cfg.total_steps))
+        since = self.global_step - self.warmup_end_step
+        done = min(1.0, since / (cfg.switch_margin_anneal * cfg.total_steps))
         return cfg.switch_margin_initial + done * (cfg.switch_margin - cfg.switch_margin_initial)
 
     # -- 4. update -------------------------------------------------------------------------------
