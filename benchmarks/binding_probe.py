@@ -3,9 +3,11 @@
 Trains ``TrainConfig(**fields)`` to the last milestone, stopping at each earlier one to
 evaluate the policy of that moment on the run's held-out set (``--eval-episodes`` episodes,
 eval seed ``--eval-seed``, deterministic actions; seeds disjoint from every training seed)
-and writing ``eval_<steps>.json``. Stopping and resuming is bit-identical to an
-uninterrupted run, so the last milestone is the run a plain ``chpo train`` gives; rerunning
-the same command continues an interrupted probe.
+and writing ``eval_<steps>.json``; before the last milestone it keeps that moment's
+checkpoint as ``at_<steps>/checkpoint.pt`` (``chpo eval --run OUT/at_<steps>``).
+Stopping and resuming is bit-identical to an uninterrupted run, so the last milestone is
+the run a plain ``chpo train`` gives; rerunning the same command continues an interrupted
+probe.
 
     .venv/bin/python benchmarks/binding_probe.py --out runs/probe \\
         --milestones 1000000,2000000 task=moving algo=chpo num_zones=8 cost_mode=inside
@@ -17,6 +19,7 @@ import argparse
 import ast
 import json
 import math
+import shutil
 import sys
 from pathlib import Path
 
@@ -72,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
         train(None if resume else config, out, resume=resume, progress=False,
               max_epochs=epochs, tensorboard=False)
         state = load_checkpoint(out / "checkpoint.pt")
+        if milestone != milestones[-1]:
+            (out / f"at_{milestone}").mkdir(exist_ok=True)
+            shutil.copyfile(out / "checkpoint.pt", out / f"at_{milestone}" / "checkpoint.pt")
         cfg = TrainConfig.from_dict(state["config"])
         task = make_task(cfg.task, **cfg.task_kwargs())
         seed = cfg.seed if args.eval_seed is None else args.eval_seed
