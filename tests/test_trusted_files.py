@@ -336,8 +336,8 @@ def test_train_refuses_a_folder_with_a_run_unless_overwrite(tmp_path, runs, caps
 def test_resume_without_a_run_and_conflicting_flags(tmp_path, capsys) -> None:
     assert main(["train", "--resume", str(tmp_path / "none"), "--no-progress"]) == 2
     assert "nothing to resume" in capsys.readouterr().err
-    assert main(["train", "--resume", str(tmp_path), "--total-steps", "10"]) == 2
-    assert "--total-steps" in capsys.readouterr().err
+    assert main(["train", "--resume", str(tmp_path), "--gamma", "0.9"]) == 2
+    assert "--gamma" in capsys.readouterr().err
     (tmp_path / "file").write_text("x")
     with pytest.raises(RunFolderError, match="is a file"):
         train(TINY, tmp_path / "file")
