@@ -2,6 +2,7 @@
 
     chpo train --task moving --algo chpo --cost-limit 1.0 --seed 0 --out runs/moving
     chpo train --resume runs/moving
+    chpo train --resume runs/moving --total-steps 3000000   # the same run, a longer budget
     chpo train --out runs/moving --overwrite ...   # start runs/moving again from epoch 0
     chpo eval --run runs/moving --episodes 40 --seed 1 --json eval.json [--stochastic]
               [--render DIR]
