@@ -318,7 +318,7 @@ class PointTask(HybridTask[PointState]):
         return np.concatenate([base, values.astype(dtype)], axis=1)
 
     def _reference_obs(self, state: PointState, dtype: type,
-                         with_offsets: bool = True) -> np.ndarray:
+                       with_offsets: bool = True) -> np.ndarray:
         """The reference's 10 values, then (``with_offsets``) ``(zx_i - x, zy_i - y)`` per
         zone."""
         n = state.x.shape[0]
