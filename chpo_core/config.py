@@ -380,13 +380,18 @@ class SwitchConfig:
     switch_margin."""
     switch_start_reward: float | None = None
     """Warm-up gated on the reward (not in the paper, which enforces the limit from the first
-    epoch; None: no warm-up): no cost update until the mean return of the last 100 completed
-    training episodes has reached this, or until switch_start_deadline of the budget has
-    passed; from then on the switch is Algorithm 1's (with eta as configured). So the cost
-    updates start once the policy does the task, not while it still explores."""
+    epoch; None: no warm-up): no cost update until the mean return of the last
+    switch_start_window (100) completed training episodes has reached this, or until
+    switch_start_deadline of the budget has passed; from then on the switch is Algorithm 1's
+    (with eta as configured). So the cost updates start once the policy does the task, not
+    while it still explores."""
     switch_start_deadline: float = spec(0.5, low=0, high=1)
     """Fraction of total_steps after which switch_start_reward's warm-up ends whatever the
     reward (so a run that never reaches the reward still enforces its limit)."""
+    switch_start_window: int = spec(100, low=1)
+    """Completed training episodes whose mean return switch_start_reward's warm-up compares
+    (the last this many; the gate stays shut until that many have ended). About 20 episodes
+    end per epoch on Moving, so 100 averages about 5 epochs."""
     switch_hysteresis: float = spec(0.0, low=0)
     """After a cost update, keep taking cost updates until every estimate is <= limit +
     switch_margin - this (0: the paper's single threshold)."""

@@ -225,6 +225,27 @@ def test_the_reward_gated_warmup_takes_reward_updates_until_the_reward_or_the_de
     assert CHPO(tiny()).choose_branch(violated).cost_update  # off by default
 
 
+def test_switch_start_window_sets_how_many_episodes_the_gate_averages():
+    violated = np.array([5.0])
+    algo = CHPO(tiny(switch_start_reward=1.0, switch_start_window=300, total_steps=6400))
+    algo.recent.returns.extend([0.0] * 100 + [1.5] * 199)  # 299 episodes: not yet full
+    assert not algo.choose_branch(violated).cost_update
+    algo.recent.returns.append(1.5)  # 300 episodes, mean 1.0: the gate opens
+    assert algo.choose_branch(violated).cost_update and algo.warmup_over
+    # The same last 100 episodes (all 1.5) open a 100-episode gate as soon as they end.
+    short = CHPO(tiny(switch_start_reward=1.0, total_steps=6400))
+    short.recent.returns.extend([0.0] * 100 + [1.5] * 100)
+    assert short.choose_branch(violated).cost_update
+    # A checkpoint keeps the whole window.
+    algo = CHPO(tiny(switch_start_reward=1.0, switch_start_window=300, total_steps=6400))
+    algo.recent.returns.extend([0.5] * 250)
+    restored = CHPO(tiny(switch_start_reward=1.0, switch_start_window=300, total_steps=6400))
+    restored.load_state_dict(algo.state_dict())
+    assert list(restored.recent.returns) == [0.5] * 250
+    with pytest.raises(ValueError, match="switch_start_window"):
+        tiny(switch_start_window=0)
+
+
 def test_the_warmup_is_logged_and_survives_a_checkpoint():
     cfg = tiny(switch_start_reward=1.0, total_steps=6400, cost_limits=(0.0,))
     algo = CHPO(cfg)

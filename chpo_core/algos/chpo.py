@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from chpo_core.algos.episodes import RecentEpisodes
 from chpo_core.algos.onpolicy import REWARD_UPDATE, OnPolicyAlgorithm, PolicyStep
 from chpo_core.buffers import RolloutBatch
 from chpo_core.config import TrainConfig
@@ -50,6 +51,8 @@ class CHPO(OnPolicyAlgorithm):
         # the tolerance schedule starts at the step it ended.
         self.warmup_over = config.switch_start_reward is None
         self.warmup_end_step = 0
+        if config.switch_start_reward is not None:  # the gate averages this many episodes
+            self.recent = RecentEpisodes(with_costs=True, size=config.switch_start_window)
 
     # -- 3. the switch ---------------------------------------------------------------------------
     def choose_branch(self, mean_cost: np.ndarray) -> Branch:
@@ -62,8 +65,8 @@ class CHPO(OnPolicyAlgorithm):
         return choose_branch(mean_cost, self.cost_limits, margin)
 
     def end_warmup(self) -> bool:
-        """Whether the warm-up ends this epoch: the last 100 completed training episodes
-        (:attr:`recent`, full) return ``switch_start_reward`` on average, or
+        """Whether the warm-up ends this epoch: the last ``switch_start_window`` completed
+        training episodes (:attr:`recent`, full) return ``switch_start_reward`` on average, or
         ``switch_start_deadline`` of the budget has passed."""
         cfg = self.config
         assert cfg.switch_start_reward is not None and cfg.total_steps is not None
