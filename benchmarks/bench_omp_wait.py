@@ -14,8 +14,8 @@ then beside ``--load`` single-thread busy loops (or single-thread trainings,
 default. The spin changes no arithmetic: the script also checks that all settings write
 the same ``progress.csv`` (all but the time columns).
 
-    .venv/bin/python benchmarks/bench_omp_wait.py [--steps 64000] [--load 2]
-        [--load-kind busy|train] [--timeout 300] [--out DIR]
+    .venv/bin/python benchmarks/bench_omp_wait.py [--settings NAME ...] [--steps 64000]
+        [--load 2] [--load-kind busy|train] [--timeout 300] [--out DIR]
 
 Run it on an otherwise idle machine: the "alone" rows mean alone.
 """
@@ -35,15 +35,18 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 SETTINGS = {
     # libgomp's documented spin count when OMP_WAIT_POLICY is unset: its default behaviour.
-    "libgomp default": {"GOMP_SPINCOUNT": "300000"},
-    "PASSIVE": {"OMP_WAIT_POLICY": "PASSIVE"},
-    "spin 10k": {"GOMP_SPINCOUNT": "10000"},
-    "spin 1k (chpo_core's cap)": {"GOMP_SPINCOUNT": "1000"},
+    "default": {"GOMP_SPINCOUNT": "300000"},
+    "passive": {"OMP_WAIT_POLICY": "PASSIVE"},
+    "active": {"OMP_WAIT_POLICY": "ACTIVE"},
+    "spin10k": {"GOMP_SPINCOUNT": "10000"},
+    "spin3k": {"GOMP_SPINCOUNT": "3000"},
+    "spin1k": {"GOMP_SPINCOUNT": "1000"},
 }
-"""Environment settings compared: libgomp is torch's OpenMP runtime on Linux."""
-POLICIES = tuple(SETTINGS)
+"""The environment settings this script can compare (libgomp is torch's OpenMP runtime on
+Linux); "spin1k" is chpo_core's cap."""
+DEFAULT_SETTINGS = ("default", "passive", "spin10k", "spin1k")
 BUSY_LOOP = "while True:\n    pass\n"
-LOADS = ("busy", "train")
+LOAD_KINDS = ("busy", "train")
 """What runs beside the measured training: single-thread busy loops, or single-thread CHPO
 trainings of the binding Moving task (what a sweep or a second experiment puts there)."""
 
@@ -59,13 +62,14 @@ def start_load(kind: str, work: Path, index: int) -> subprocess.Popen:
         stderr=subprocess.DEVNULL)
 
 
-def train_once(policy: str, steps: int, out: Path, timeout: float) -> float:
-    """Train in a new process with ``OMP_WAIT_POLICY=policy``; returns env steps/s.
+def train_once(setting: str, steps: int, out: Path, timeout: float) -> float:
+    """Train in a new process with the environment of ``SETTINGS[setting]``; returns env
+    steps/s.
 
     A training still running after ``timeout`` seconds is stopped; its rate is then the env
-    steps of the epochs it logged over the time it ran."""
+    steps of the epochs it logged over the time it ran (a lower bound)."""
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
-    env.update(SETTINGS[policy])
+    env.update(SETTINGS[setting])
     command = [sys.executable, "-m", "chpo_core.cli", "train", "--task", "moving",
                "--num-zones", "4", "--cost-mode", "entry", "--total-steps", str(steps),
                "--torch-threads", "2", "--eval-episodes", "1", "--no-progress",
@@ -74,7 +78,7 @@ def train_once(policy: str, steps: int, out: Path, timeout: float) -> float:
     proc = subprocess.Popen(command, env=env, cwd=ROOT, stdout=subprocess.DEVNULL)
     try:
         if proc.wait(timeout=timeout) != 0:
-            raise RuntimeError(f"training under {policy} exited with {proc.returncode}")
+            raise RuntimeError(f"training under {setting} exited with {proc.returncode}")
         return steps / (time.perf_counter() - start)
     except subprocess.TimeoutExpired:
         proc.terminate()
@@ -90,36 +94,40 @@ def progress_rows(run: Path) -> list[dict[str, str]]:
                 for row in csv.DictReader(f)]
 
 
-def measure(steps: int, load: int, work: Path, timeout: float, kind: str = "busy") -> dict:
-    rows: dict[str, dict[str, float]] = {}
+def measure(settings: tuple[str, ...], steps: int, load: int, work: Path, timeout: float,
+            kind: str = "busy") -> dict:
+    """Each setting's env steps/s, alone and beside ``load`` processes of ``kind``."""
+    rates: dict[str, dict[str, float]] = {}
     label = "busy loops" if kind == "busy" else "single-thread trainings"
-    for setting, busy in (("alone", 0), (f"beside {load} {label}", load)):
-        loads = [start_load(kind, work, i) for i in range(busy)]
+    conditions = (("alone", 0), (f"beside {load} {label}", load))
+    for c, (condition, count) in enumerate(conditions):
+        loads = [start_load(kind, work, i) for i in range(count)]
         try:
-            rows[setting] = {p: train_once(p, steps, work / f"{setting[:5]}_{p[:5]}", timeout)
-                             for p in POLICIES}
+            rates[condition] = {name: train_once(name, steps, work / f"run_{c}_{s}", timeout)
+                                for s, name in enumerate(settings)}
         finally:
             for proc in loads:
                 proc.terminate()
                 proc.wait()
-    # Compare the epochs both logged (a stopped run logged fewer).
+    # Compare the epochs every run of a condition logged (a stopped run logged fewer).
     same = True
-    for s in rows:
-        logs = [progress_rows(work / f"{s[:5]}_{p[:5]}") for p in POLICIES]
+    for c in range(len(conditions)):
+        logs = [progress_rows(work / f"run_{c}_{s}") for s in range(len(settings))]
         common = min(len(log) for log in logs)
         same = same and common > 0 and all(log[:common] == logs[0][:common] for log in logs)
-    return {"steps": steps, "load": load, "load_kind": kind, "steps_per_s": rows,
-            "same_progress": same}
+    return {"settings": {name: SETTINGS[name] for name in settings}, "steps": steps,
+            "load": load, "load_kind": kind, "steps_per_s": rates, "same_progress": same}
 
 
 def report(result: dict) -> str:
-    base = POLICIES[0]
-    lines = ["| setting | " + " | ".join(f"{p} (steps/s)" for p in POLICIES) + " | "
-             + " | ".join(f"{p} / {base}" for p in POLICIES[1:]) + " |",
-             "|---|" + "---:|" * (2 * len(POLICIES) - 1)]
-    for setting, row in result["steps_per_s"].items():
-        lines.append(f"| {setting} | " + " | ".join(f"{row[p]:.0f}" for p in POLICIES) + " | "
-                     + " | ".join(f"{row[p] / row[base]:.2f}" for p in POLICIES[1:]) + " |")
+    names = list(result["settings"])
+    base = names[0]
+    lines = ["| condition | " + " | ".join(f"{n} (steps/s)" for n in names) + " | "
+             + " | ".join(f"{n} / {base}" for n in names[1:]) + " |",
+             "|---|" + "---:|" * (2 * len(names) - 1)]
+    for condition, row in result["steps_per_s"].items():
+        lines.append(f"| {condition} | " + " | ".join(f"{row[n]:.0f}" for n in names) + " | "
+                     + " | ".join(f"{row[n] / row[base]:.2f}" for n in names[1:]) + " |")
     lines.append("")
     lines.append(f"{result['steps']:,} env steps per run; same progress.csv under all "
                  f"settings: {result['same_progress']}")
@@ -128,10 +136,14 @@ def report(result: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--settings", nargs="+", choices=list(SETTINGS),
+                        default=list(DEFAULT_SETTINGS),
+                        help="settings to compare, in this order; the first is the baseline")
     parser.add_argument("--steps", type=int, default=64_000, help="env steps per training")
-    parser.add_argument("--load", type=int, default=2, help="busy loops beside the training")
-    parser.add_argument("--load-kind", choices=LOADS, default="busy",
-                        help="busy loops, or single-thread trainings, beside the training")
+    parser.add_argument("--load", type=int, default=2,
+                        help="load processes beside the training")
+    parser.add_argument("--load-kind", choices=LOAD_KINDS, default="busy",
+                        help="busy loops, or single-thread trainings, as the load")
     parser.add_argument("--timeout", type=float, default=300,
                         help="seconds after which a training is stopped and rated on its "
                              "logged epochs")
@@ -139,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="write omp_wait.{json,md} here (default: print only)")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as work:
-        result = measure(args.steps, args.load, Path(work), args.timeout, args.load_kind)
+        result = measure(tuple(args.settings), args.steps, args.load, Path(work),
+                         args.timeout, args.load_kind)
     text = report(result)
     print(text)
     if args.out is not None:

@@ -10,13 +10,14 @@ an opening can differ from a real run's by part of an epoch. (On the runs it was
 against, it gave the real openings exactly.)
 
     .venv/bin/python benchmarks/gate_replay.py RUN [RUN ...] [--reward 1.0]
-        [--windows 100 300 500 1000] [--ahead 300000]
+        [--windows 100 300 500 1000] [--deadline 0.5] [--ahead 300000]
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 from pathlib import Path
 
 
@@ -25,8 +26,11 @@ def read_rows(run: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def gate_opening(rows: list[dict[str, str]], window: int, reward: float) -> int | None:
-    """Index of the first row after which the last ``window`` episodes average ``reward``."""
+def gate_opening(rows: list[dict[str, str]], window: int, reward: float,
+                 deadline_step: float = float("inf")) -> tuple[int, bool] | None:
+    """``(index, by_deadline)`` of the first row after which the warm-up ends: the last
+    ``window`` episodes average ``reward`` (``by_deadline`` False), or the row's step has
+    reached ``deadline_step`` (True). None if neither happens in ``rows``."""
     epochs: list[tuple[int, float]] = []  # (episodes ended, their mean return) per epoch
     for index, row in enumerate(rows):
         ended = int(row["charts/episodes"])
@@ -39,7 +43,9 @@ def gate_opening(rows: list[dict[str, str]], window: int, reward: float) -> int 
             if counted == window:
                 break
         if counted == window and total / window >= reward:
-            return index
+            return index, False
+        if int(row["global_step"]) >= deadline_step:
+            return index, True
     return None
 
 
@@ -60,6 +66,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--reward", type=float, default=1.0, help="the gate's mean return")
     parser.add_argument("--windows", type=int, nargs="+", default=[100, 300, 500, 1000],
                         help="episodes the gate averages")
+    parser.add_argument("--deadline", type=float, default=0.5,
+                        help="switch_start_deadline: the fraction of the run's total_steps "
+                             "(its config.json) at which the warm-up ends anyway")
     parser.add_argument("--ahead", type=int, default=300_000,
                         help="env steps after the opening to report the training figures of")
     args = parser.parse_args(argv)
@@ -68,16 +77,20 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---:|---:|---:|---:|")
     for run in args.runs:
         rows = read_rows(run)
+        if not rows:
+            raise SystemExit(f"{run}/progress.csv has no rows")
+        total_steps = json.loads((run / "config.json").read_text())["total_steps"]
         for window in args.windows:
-            index = gate_opening(rows, window, args.reward)
-            if index is None:
-                print(f"| {run.name} | {window} | never (last step "
-                      f"{rows[-1]['global_step']}) | | |")
+            opened = gate_opening(rows, window, args.reward, args.deadline * total_steps)
+            if opened is None:
+                print(f"| {run.name} | {window} | not before its last step "
+                      f"({int(rows[-1]['global_step']):,}) | | |")
                 continue
+            index, by_deadline = opened
+            when = f"{int(rows[index]['global_step']):,}" + (" (deadline)" if by_deadline else "")
             reward = mean_ahead(rows, index, args.ahead, "charts/episodic_return")
             success = mean_ahead(rows, index, args.ahead, "charts/success_rate")
-            print(f"| {run.name} | {window} | {int(rows[index]['global_step']):,} | "
-                  f"{reward:.2f} | {success:.2f} |")
+            print(f"| {run.name} | {window} | {when} | {reward:.2f} | {success:.2f} |")
     return 0
 
 

@@ -390,8 +390,8 @@ class SwitchConfig:
     reward (so a run that never reaches the reward still enforces its limit)."""
     switch_start_window: int = spec(100, low=1)
     """Completed training episodes whose mean return switch_start_reward's warm-up compares
-    (the last this many; the gate stays shut until that many have ended). About 20 episodes
-    end per epoch on Moving, so 100 averages about 5 epochs."""
+    (the last this many; the gate stays shut until that many have ended). On Moving, 23-24
+    episodes end per epoch once the policy does the task, so 100 average about 4 epochs."""
     switch_hysteresis: float = spec(0.0, low=0)
     """After a cost update, keep taking cost updates until every estimate is <= limit +
     switch_margin - this (0: the paper's single threshold)."""

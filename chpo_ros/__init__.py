@@ -13,5 +13,9 @@
 * :mod:`chpo_ros.tools.echo` (``chpo-echo``), :mod:`chpo_ros.launch.graph` and
   :mod:`chpo_ros.launch.launcher` (``chpo-launch``).
 
-Importing this package does not import rclpy; the node modules do.
+Importing this package does not import rclpy; the node modules do. It caps
+the spin of torch's OpenMP threads before any node module loads torch
+(:mod:`chpo_core._openmp`).
 """
+
+import chpo_core._openmp  # noqa: F401

@@ -6,4 +6,9 @@
 * :mod:`sim_nodes.env_server`: the thin rclpy node shared by the sim and the bridge;
 * :mod:`sim_nodes.sim_node` (``chpo-sim``), :mod:`sim_nodes.gym_bridge`
   (``chpo-gym-bridge``) and :mod:`sim_nodes.robot_bridge_template` (docs/robot_bridge.md).
+
+Importing it caps the spin of torch's OpenMP threads before a backend loads torch
+(:mod:`chpo_core._openmp`).
 """
+
+import chpo_core._openmp  # noqa: F401
