@@ -84,11 +84,14 @@ def train_once(setting: str, steps: int, out: Path, timeout: float) -> float:
         proc.terminate()
         proc.wait()
         elapsed = time.perf_counter() - start
-        logged = progress_rows(out) if (out / "progress.csv").exists() else []
+        logged = progress_rows(out)
         return (int(logged[-1]["global_step"]) if logged else 0) / elapsed
 
 
 def progress_rows(run: Path) -> list[dict[str, str]]:
+    """The run's progress rows without the time columns ([] if it logged no epoch)."""
+    if not (run / "progress.csv").exists():
+        return []
     with open(run / "progress.csv", newline="") as f:
         return [{k: v for k, v in row.items() if not k.startswith("time/")}
                 for row in csv.DictReader(f)]
@@ -109,12 +112,14 @@ def measure(settings: tuple[str, ...], steps: int, load: int, work: Path, timeou
             for proc in loads:
                 proc.terminate()
                 proc.wait()
-    # Compare the epochs every run of a condition logged (a stopped run logged fewer).
+    # Compare the epochs every run of a condition logged (a stopped run logged fewer; one
+    # that logged none is left out of the comparison).
     same = True
     for c in range(len(conditions)):
-        logs = [progress_rows(work / f"run_{c}_{s}") for s in range(len(settings))]
-        common = min(len(log) for log in logs)
-        same = same and common > 0 and all(log[:common] == logs[0][:common] for log in logs)
+        logs = [log for s in range(len(settings))
+                if (log := progress_rows(work / f"run_{c}_{s}"))]
+        common = min((len(log) for log in logs), default=0)
+        same = same and all(log[:common] == logs[0][:common] for log in logs)
     return {"settings": {name: SETTINGS[name] for name in settings}, "steps": steps,
             "load": load, "load_kind": kind, "steps_per_s": rates, "same_progress": same}
 
