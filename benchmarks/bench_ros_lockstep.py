@@ -28,7 +28,11 @@ The project's lockstep goals: >= 1500 steps/s for one env, p99 <= 1 ms, cost per
 ping-pong.
 
     .venv/bin/python benchmarks/bench_ros_lockstep.py [--window 10] [--envs 1 4]
-        [--executor events|single] [--bag] [--out benchmarks/results]
+        [--executor events|single] [--bag] [--moving former|default] [--out benchmarks/results]
+
+``--moving default`` measures Moving's own defaults (what the training graph trains);
+``former``, the default here, the 4-zone entry-cost Moving of the figures committed before
+2026-12-18, so their commands still reproduce them.
 
 Sets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a random private ROS_DOMAIN_ID and a temp
 ROS_LOG_DIR for everything it starts (unless already set). Writes ``ros_lockstep.{json,md}``.
@@ -54,7 +58,14 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-OBS_DIM, NUM_PARAMS, NUM_COSTS = 18, 2, 1  # Moving's message sizes
+# Moving's shapes: ``former`` is the 4-zone entry-cost Moving of the figures committed before
+# 2026-12-18 (18 floats of observation); ``default`` is Moving's own defaults, what
+# ``chpo train --task moving`` and the training graph use (12 zones, per-step cost, 34 floats).
+MOVING_ARGS = {"former": {"num_zones": 4, "cost_mode": "entry"}, "default": {}}
+OBS_DIMS = {"former": 18, "default": 34}
+NUM_PARAMS, NUM_COSTS = 2, 1
+MOVING = os.environ.get("BENCH_MOVING", "former")  # the ping-pong roles' copy of --moving
+OBS_DIM = OBS_DIMS[MOVING]
 STATS_LINE = re.compile(
     r"\[INFO\] \[(?P<t>[\d.]+)\] \[(?P<node>[^\]]+)\]: steps=(?P<steps>\d+),.*"
     r"action latency p50=(?P<p50>[\d.]+) ms p99=(?P<p99>[\d.]+) ms max=(?P<max>[\d.]+) ms"
@@ -182,7 +193,7 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
 def _moving_backend() -> Any:
     from sim_nodes.backends import TaskBackend
 
-    return TaskBackend.from_name("moving", {"num_zones": 4})
+    return TaskBackend.from_name("moving", dict(MOVING_ARGS[MOVING]))
 
 
 def _inference(rollout_actor: str) -> Any:
@@ -195,7 +206,7 @@ def _inference(rollout_actor: str) -> Any:
     from chpo_ros.nodes.policy_node import fresh_model
 
     torch.set_num_threads(1)
-    model = fresh_model(TrainConfig(task="moving", num_zones=4, cost_mode="entry"))
+    model = fresh_model(TrainConfig(task="moving", **MOVING_ARGS[MOVING]))
     if rollout_actor == "numpy":
         numpy_actor, rng = NumpyActor(model), sample_rng(0)
         return lambda obs: numpy_actor.act(obs, rng=rng)
@@ -253,16 +264,15 @@ def cpu_seconds(pid: int) -> float:
 
 # ---------------------------------------------------------------------------- the graph
 def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[str, str],
-              composed: bool = False, rollout_actor: str = "torch") -> dict[str, Any]:
+              composed: bool = False, rollout_actor: str = "torch",
+              moving: str = "former") -> dict[str, Any]:
     import yaml
 
     from chpo_ros.launch.graph import training_graph
 
     tmp = Path(tempfile.mkdtemp(prefix="bench-ros-lockstep-"))
-    # The 4-zone entry-cost Moving of the committed figures (the former defaults).
-    train = {"num_zones": 4, "cost_mode": "entry",
-             "rollout_steps": 60_000, "total_steps": 10**9, "torch_threads": 1,
-             "executor": executor, "rollout_actor": rollout_actor}
+    train = {**MOVING_ARGS[moving], "rollout_steps": 60_000, "total_steps": 10**9,
+             "torch_threads": 1, "executor": executor, "rollout_actor": rollout_actor}
     graph = training_graph("moving", num_envs=num_envs, out_dir=str(tmp / "run"), train=train,
                            sim={"stats_period": window, "executor": executor},
                            record_bag=bag, composed=composed)
@@ -363,12 +373,13 @@ def graph_run(num_envs: int, window: float, executor: str, bag: bool, env: dict[
 
 def graph_run_retried(num_envs: int, window: float, executor: str, bag: bool,
                       env: dict[str, str], composed: bool = False, rollout_actor: str = "torch",
-                      attempts: int = 3) -> dict[str, Any]:
+                      moving: str = "former", attempts: int = 3) -> dict[str, Any]:
     """:func:`graph_run`, again when no sim logged two statistics lines (under heavy load
     the EventsExecutor timers of a sim were seen to stop firing: docs/ros_performance.md)."""
     for attempt in range(1, attempts + 1):
         try:
-            result = graph_run(num_envs, window, executor, bag, env, composed, rollout_actor)
+            result = graph_run(num_envs, window, executor, bag, env, composed, rollout_actor,
+                               moving)
             result["attempts"] = attempt
             return result
         except RuntimeError as err:
@@ -409,6 +420,14 @@ def table_rows(results: dict[str, Any]) -> list[Row]:
     return rows
 
 
+def task_words(results: dict[str, Any]) -> str:
+    """The task of a run's rows, in words (runs before 2026-12-18 have no ``moving`` key:
+    they all ran the former 4-zone Moving)."""
+    if results.get("moving", "former") == "former":
+        return "Moving with 4 zones and the entry cost (obs 18 floats)"
+    return f"Moving's defaults (obs {results['obs_dim']} floats)"
+
+
 def write_series(runs: list[dict[str, Any]], out: Path) -> None:
     """Medians and ranges over repeated, interleaved runs (``--repeat``, several
     ``--cpu-latency-us`` settings): each run's ratios are to its own ping-pong."""
@@ -424,7 +443,8 @@ def write_series(runs: list[dict[str, Any]], out: Path) -> None:
         f"({', '.join('none' if v is None else f'{v} us' for v in settings)}); "
         f"{first['executor']} executor, {first['window_s']} s windows, bag "
         f"{'on' if first['bag'] else 'off'}; load average {first['load_average']} at the "
-        f"start, {runs[-1].get('load_average_end')} at the end. Median over the repetitions "
+        f"start, {runs[-1].get('load_average_end')} at the end; {task_words(first)}. "
+        f"Median over the repetitions "
         f"[min - max]; each run's cost per step is against its own bare ping-pong.",
         "",
         "| CPU latency request | run | env steps/s | round trip p50 (ms) | p99 (ms) | "
@@ -463,7 +483,7 @@ def write_results(results: dict[str, Any], out: Path, name: str = "ros_lockstep"
         f"windows, bag {'on' if results['bag'] else 'off'}; load average "
         f"{results['load_average']} at the start, {results.get('load_average_end')} at the "
         f"end, 2 cores shared with other work; CPU wake-up latency request: "
-        f"{'none' if latency is None else f'{latency} us'}).",
+        f"{'none' if latency is None else f'{latency} us'}; {task_words(results)}).",
         "",
         "| run | env steps/s | round trip p50 | p99 | step 0 p99 | step period p99 | "
         "cost per step / ping-pong |",
@@ -530,12 +550,16 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=1,
                         help="repetitions of the whole set of rows (interleaved with the "
                         "latency settings); medians and ranges go to ros_lockstep_series.md")
+    parser.add_argument("--moving", choices=tuple(MOVING_ARGS), default="former",
+                        help="the task of every row: former (4 zones, entry cost: the figures "
+                        "committed before 2026-12-18) or default (Moving's own defaults, "
+                        "what the training graph runs)")
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     parser.add_argument("--role", choices=("ping", "pong", "listen"), help=argparse.SUPPRESS)
     opts = parser.parse_args()
     if opts.role:
         return _pingpong_node(opts.role, opts.executor, opts.window)
-    env = ros_env()
+    env = {**ros_env(), "BENCH_MOVING": opts.moving}
     os.environ.update(env)
     settings = [None if v == "none" else int(v) for v in opts.cpu_latency_us]
     runs = []
@@ -558,6 +582,7 @@ def run_all(opts: argparse.Namespace, env: dict[str, str], cpu_latency_us: int |
     results: dict[str, Any] = {
         "date": time.strftime("%Y-%m-%d %H:%M"), "executor": opts.executor,
         "window_s": opts.window, "bag": opts.bag, "cpu_latency_us": cpu_latency_us,
+        "moving": opts.moving, "obs_dim": OBS_DIMS[opts.moving],
         "load_average": [round(x, 2) for x in os.getloadavg()],
         "ping_pong": ping_pong(opts.executor, opts.window, env),
         "ping_pong_listener": ping_pong(opts.executor, opts.window, env, listener=True),
@@ -568,7 +593,8 @@ def run_all(opts: argparse.Namespace, env: dict[str, str], cpu_latency_us: int |
     for actor in opts.rollout_actor:
         for composed in [False, True] if opts.composed else [False]:
             results["graphs"] += [graph_run_retried(n, opts.window, opts.executor, opts.bag, env,
-                                                    composed, actor) for n in opts.envs]
+                                                    composed, actor, opts.moving)
+                                  for n in opts.envs]
     results["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     return results
 
