@@ -511,6 +511,35 @@ def test_pdqn_multipass_q_sees_only_the_parameters_of_its_action():
         assert changed.tolist() == mask[:, j].tolist()
 
 
+@pytest.mark.parametrize("task", ["hardmove", "moving"])
+@pytest.mark.parametrize("multipass", [True, False])
+def test_pdqn_q_taken_is_the_stored_actions_output_and_its_gradient(task, multipass):
+    """The TD loss's one-pass ``q_taken`` against every pass and a gather (the former form):
+    the same values and Q-network gradients, to float32 rounding (rel 1e-5, abs 1e-6; the
+    two forms multiply matrices of different row counts)."""
+    algo_obj = make_algorithm(tiny("pdqn-rco", task, pdqn_multipass=multipass))
+    model, spec = algo_obj.model, algo_obj.task.spec
+    rng = np.random.default_rng(3)
+    obs = torch.as_tensor(rng.normal(size=(64, spec.obs_dim)), dtype=torch.float32)
+    x = torch.as_tensor(rng.uniform(-1, 1, size=(64, spec.num_params)), dtype=torch.float32)
+    k = torch.as_tensor(rng.integers(0, spec.num_discrete, 64))
+    assert len(set(k.tolist())) == spec.num_discrete  # every action's pass is exercised
+
+    def value_and_grads(q_of):
+        model.q_net.zero_grad(set_to_none=True)
+        q = q_of()
+        (q ** 2).mean().backward()
+        return q.detach(), [p.grad.clone() for p in model.q_net.parameters()]
+
+    q_one, g_one = value_and_grads(lambda: model.q_taken(obs, x, k))
+    q_all, g_all = value_and_grads(
+        lambda: model.q_values(obs, x).gather(1, k[:, None]).squeeze(1))
+    torch.testing.assert_close(q_one, q_all, rtol=1e-5, atol=1e-6)
+    for a, b in zip(g_one, g_all, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    assert any(float(g.abs().max()) > 0 for g in g_one)
+
+
 def test_pdqn_double_q_target_takes_the_online_argmax_and_the_target_value():
     algo_obj = make_algorithm(tiny("pdqn-rco", pdqn_double_q=True, pdqn_multipass=False,
                                    gamma=0.5))

@@ -108,6 +108,21 @@ class PDQNActor(OffPolicyActor):
         out = self.q_net(torch.cat([z.repeat_interleave(k, dim=0), xs], dim=-1))
         return out.reshape(b, k, k).diagonal(dim1=1, dim2=2)
 
+    def q_taken(self, obs: torch.Tensor, x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        """``Q(s, k, x)`` of one given ``k`` per row: ``(B,)``, equal to
+        ``q_values(obs, x).gather(1, k[:, None]).squeeze(1)`` in exact arithmetic.
+
+        Why it exists: with the multi-pass, ``q_values`` runs ``K`` passes per row (16 on
+        HardMove) to keep one output of each, where the TD loss needs only the pass of the
+        stored ``k``: here that one pass, ``x * param_mask[k]``, so the loss's forward and
+        backward see ``B`` rows instead of ``B K``. (Not always bit-identical to the gather:
+        matrix products over other row counts may round differently, by float32 ulps.)"""
+        z = self.normalizer(obs)
+        if self.param_mask is not None:
+            mask = torch.as_tensor(self.param_mask, dtype=x.dtype)
+            x = x * mask[k]
+        return self.q_net(torch.cat([z, x], dim=-1)).gather(1, k[:, None]).squeeze(1)
+
     @torch.no_grad()
     def greedy(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(argmax_k Q(s, k, x(s)), x(s) clipped)``."""
@@ -197,9 +212,9 @@ class PDQNRco(OffPolicyAlgorithm):
             y = mix_monte_carlo(y, batch.mc_reward - batch.mc_cost @ lam, self.hyper.mc_beta)
             if cfg.pdqn_advantage_alpha:  # advantage learning: y - alpha (V'(s) - Q'(s, k, x))
                 value = target.q_values(batch.obs, target.params(batch.obs).clamp(-1.0, 1.0))
-                taken = target.q_values(batch.obs, batch.action).gather(1, batch.k[:, None])
-                y = y - cfg.pdqn_advantage_alpha * (value.max(dim=1).values - taken.squeeze(1))
-        q = model.q_values(batch.obs, batch.action).gather(1, batch.k[:, None]).squeeze(1)
+                taken = target.q_taken(batch.obs, batch.action, batch.k)
+                y = y - cfg.pdqn_advantage_alpha * (value.max(dim=1).values - taken)
+        q = model.q_taken(batch.obs, batch.action, batch.k)  # the stored k's pass only
         loss_q = td_loss(q, y, cfg.huber_loss)
         self.q_optimizer.zero_grad(set_to_none=True)
         loss_q.backward()
