@@ -252,6 +252,24 @@ def ping_pong(executor: str, duration: float, env: dict[str, str], listener: boo
     return result
 
 
+def machine_speed(seconds: float = 1.0) -> float:
+    """Loops per CPU second of a fixed workload that uses none of the project's code: numpy
+    calls on one small row and a little Python, as a node's per-message work is. The same
+    code of the nodes costs 2-3x more CPU in some hours of this shared machine than in
+    others (docs/ros_performance.md); this figure, taken at a run's start and end, says
+    which kind of hour a run's figures come from."""
+    import numpy as np
+
+    x = np.linspace(-1.0, 1.0, OBS_DIMS["former"])
+    loops, start = 0, time.process_time()
+    while time.process_time() - start < seconds:
+        for _ in range(200):
+            y = np.tanh(x * 0.5 + 0.1)
+            float(y.sum()) + 1.0
+        loops += 200
+    return loops / (time.process_time() - start)
+
+
 def cpu_seconds(pid: int) -> float:
     """User + system CPU seconds of process ``pid`` (all its threads), from /proc."""
     try:
@@ -428,6 +446,16 @@ def task_words(results: dict[str, Any]) -> str:
     return f"Moving's defaults (obs {results['obs_dim']} floats)"
 
 
+def speed_words(runs: list[dict[str, Any]]) -> str:
+    """The machine-speed reference of runs, in words (runs before 2026-12-18 have none)."""
+    speeds = [r[key] for r in runs for key in ("machine_speed", "machine_speed_end")
+              if key in r]
+    if not speeds:
+        return "no machine-speed reference"
+    return (f"machine-speed reference {min(speeds):,}-{max(speeds):,} loops per CPU second "
+            f"(`machine_speed`)")
+
+
 def write_series(runs: list[dict[str, Any]], out: Path) -> None:
     """Medians and ranges over repeated, interleaved runs (``--repeat``, several
     ``--cpu-latency-us`` settings): each run's ratios are to its own ping-pong."""
@@ -443,7 +471,8 @@ def write_series(runs: list[dict[str, Any]], out: Path) -> None:
         f"({', '.join('none' if v is None else f'{v} us' for v in settings)}); "
         f"{first['executor']} executor, {first['window_s']} s windows, bag "
         f"{'on' if first['bag'] else 'off'}; load average {first['load_average']} at the "
-        f"start, {runs[-1].get('load_average_end')} at the end; {task_words(first)}. "
+        f"start, {runs[-1].get('load_average_end')} at the end; {task_words(first)}; "
+        f"{speed_words(runs)}. "
         f"Median over the repetitions "
         f"[min - max]; each run's cost per step is against its own bare ping-pong.",
         "",
@@ -483,7 +512,8 @@ def write_results(results: dict[str, Any], out: Path, name: str = "ros_lockstep"
         f"windows, bag {'on' if results['bag'] else 'off'}; load average "
         f"{results['load_average']} at the start, {results.get('load_average_end')} at the "
         f"end, 2 cores shared with other work; CPU wake-up latency request: "
-        f"{'none' if latency is None else f'{latency} us'}; {task_words(results)}).",
+        f"{'none' if latency is None else f'{latency} us'}; {task_words(results)}; "
+        f"{speed_words([results])}).",
         "",
         "| run | env steps/s | round trip p50 | p99 | step 0 p99 | step period p99 | "
         "cost per step / ping-pong |",
@@ -584,6 +614,7 @@ def run_all(opts: argparse.Namespace, env: dict[str, str], cpu_latency_us: int |
         "window_s": opts.window, "bag": opts.bag, "cpu_latency_us": cpu_latency_us,
         "moving": opts.moving, "obs_dim": OBS_DIMS[opts.moving],
         "load_average": [round(x, 2) for x in os.getloadavg()],
+        "machine_speed": round(machine_speed()),
         "ping_pong": ping_pong(opts.executor, opts.window, env),
         "ping_pong_listener": ping_pong(opts.executor, opts.window, env, listener=True),
         "ping_pong_work": [ping_pong(opts.executor, opts.window, env, work=True,
@@ -596,6 +627,7 @@ def run_all(opts: argparse.Namespace, env: dict[str, str], cpu_latency_us: int |
                                                     composed, actor, opts.moving)
                                   for n in opts.envs]
     results["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+    results["machine_speed_end"] = round(machine_speed())
     return results
 
 
