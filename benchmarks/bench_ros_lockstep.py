@@ -447,7 +447,8 @@ def task_words(results: dict[str, Any]) -> str:
 
 
 def speed_words(runs: list[dict[str, Any]]) -> str:
-    """The machine-speed reference of runs, in words (runs before 2026-12-18 have none)."""
+    """The machine-speed reference of runs, in words (runs made before it was added on
+    2026-12-17 have none)."""
     speeds = [r[key] for r in runs for key in ("machine_speed", "machine_speed_end")
               if key in r]
     if not speeds:
