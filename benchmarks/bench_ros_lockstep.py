@@ -31,8 +31,8 @@ ping-pong.
         [--executor events|single] [--bag] [--moving former|default] [--out benchmarks/results]
 
 ``--moving default`` measures Moving's own defaults (what the training graph trains);
-``former``, the default here, the 4-zone entry-cost Moving of the figures committed before
-2026-12-18, so their commands still reproduce them.
+``former``, the default here, the 4-zone entry-cost Moving of every figure committed
+before the option (2026-12-17), so their commands still reproduce them.
 
 Sets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a random private ROS_DOMAIN_ID and a temp
 ROS_LOG_DIR for everything it starts (unless already set). Writes ``ros_lockstep.{json,md}``.
@@ -58,8 +58,8 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-# Moving's shapes: ``former`` is the 4-zone entry-cost Moving of the figures committed before
-# 2026-12-18 (18 floats of observation); ``default`` is Moving's own defaults, what
+# Moving's shapes: ``former`` is the 4-zone entry-cost Moving of every figure committed before
+# this option (2026-12-17; 18 floats of observation); ``default`` is Moving's own defaults, what
 # ``chpo train --task moving`` and the training graph use (12 zones, per-step cost, 34 floats).
 MOVING_ARGS = {"former": {"num_zones": 4, "cost_mode": "entry"}, "default": {}}
 OBS_DIMS = {"former": 18, "default": 34}
@@ -439,8 +439,8 @@ def table_rows(results: dict[str, Any]) -> list[Row]:
 
 
 def task_words(results: dict[str, Any]) -> str:
-    """The task of a run's rows, in words (runs before 2026-12-18 have no ``moving`` key:
-    they all ran the former 4-zone Moving)."""
+    """The task of a run's rows, in words (runs made before the option have no ``moving``
+    key: they all ran the former 4-zone Moving)."""
     if results.get("moving", "former") == "former":
         return "Moving with 4 zones and the entry cost (obs 18 floats)"
     return f"Moving's defaults (obs {results['obs_dim']} floats)"
@@ -582,8 +582,8 @@ def main() -> int:
                         help="repetitions of the whole set of rows (interleaved with the "
                         "latency settings); medians and ranges go to ros_lockstep_series.md")
     parser.add_argument("--moving", choices=tuple(MOVING_ARGS), default="former",
-                        help="the task of every row: former (4 zones, entry cost: the figures "
-                        "committed before 2026-12-18) or default (Moving's own defaults, "
+                        help="the task of every row: former (4 zones, entry cost: every figure "
+                        "committed before this option) or default (Moving's own defaults, "
                         "what the training graph runs)")
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     parser.add_argument("--role", choices=("ping", "pong", "listen"), help=argparse.SUPPRESS)
