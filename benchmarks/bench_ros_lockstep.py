@@ -62,10 +62,17 @@ sys.path.insert(0, str(ROOT))
 # this option (2026-12-17; 18 floats of observation); ``default`` is Moving's own defaults, what
 # ``chpo train --task moving`` and the training graph use (12 zones, per-step cost, 34 floats).
 MOVING_ARGS = {"former": {"num_zones": 4, "cost_mode": "entry"}, "default": {}}
-OBS_DIMS = {"former": 18, "default": 34}
 NUM_PARAMS, NUM_COSTS = 2, 1
 MOVING = os.environ.get("BENCH_MOVING", "former")  # the ping-pong roles' copy of --moving
-OBS_DIM = OBS_DIMS[MOVING]
+
+
+def obs_dim(moving: str) -> int:
+    """The observation size of ``moving``'s Moving, from the task itself."""
+    from chpo_core.tasks import make_task
+
+    return make_task("moving", **MOVING_ARGS[moving]).spec.obs_dim
+
+
 STATS_LINE = re.compile(
     r"\[INFO\] \[(?P<t>[\d.]+)\] \[(?P<node>[^\]]+)\]: steps=(?P<steps>\d+),.*"
     r"action latency p50=(?P<p50>[\d.]+) ms p99=(?P<p99>[\d.]+) ms max=(?P<max>[\d.]+) ms"
@@ -109,7 +116,8 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
     node = rclpy.create_node(f"bench_{role}")
     executor = make_executor(executor_kind)
     executor.add_node(node)
-    obs = np.linspace(-1, 1, OBS_DIM, dtype=np.float32)
+    obs_size = obs_dim(MOVING)
+    obs = np.linspace(-1, 1, obs_size, dtype=np.float32)
     params = np.zeros(NUM_PARAMS, np.float32)
     try:
         if role == "listen":
@@ -164,7 +172,7 @@ def _pingpong_node(role: str, executor_kind: str, duration: float) -> int:
             sent = time.perf_counter()
             sends.append(sent)
             pub.publish(cv.build_observation(cv.ObservationData(
-                0, k, obs, 0.5, np.zeros(NUM_COSTS)), obs_dim=OBS_DIM))
+                0, k, obs, 0.5, np.zeros(NUM_COSTS)), obs_dim=obs_size))
             limit = sent + 1.0
             while (not got or got[-1] != k) and time.perf_counter() < limit:
                 executor.spin_once(timeout_sec=0.5)
@@ -260,7 +268,7 @@ def machine_speed(seconds: float = 1.0) -> float:
     which kind of hour a run's figures come from."""
     import numpy as np
 
-    x = np.linspace(-1.0, 1.0, OBS_DIMS["former"])
+    x = np.linspace(-1.0, 1.0, 18)  # fixed: the workload must not change with the project
     loops, start = 0, time.process_time()
     while time.process_time() - start < seconds:
         for _ in range(200):
@@ -613,7 +621,7 @@ def run_all(opts: argparse.Namespace, env: dict[str, str], cpu_latency_us: int |
     results: dict[str, Any] = {
         "date": time.strftime("%Y-%m-%d %H:%M"), "executor": opts.executor,
         "window_s": opts.window, "bag": opts.bag, "cpu_latency_us": cpu_latency_us,
-        "moving": opts.moving, "obs_dim": OBS_DIMS[opts.moving],
+        "moving": opts.moving, "obs_dim": obs_dim(opts.moving),
         "load_average": [round(x, 2) for x in os.getloadavg()],
         "machine_speed": round(machine_speed()),
         "ping_pong": ping_pong(opts.executor, opts.window, env),

@@ -103,8 +103,7 @@ class PDQNActor(OffPolicyActor):
         if self.param_mask is None:
             return self.q_net(torch.cat([z, x], dim=-1))
         b, k = len(z), self.num_discrete
-        mask = torch.as_tensor(self.param_mask, dtype=x.dtype)
-        xs = (x[:, None, :] * mask[None]).reshape(b * k, -1)
+        xs = (x[:, None, :] * self._mask(x.dtype)[None]).reshape(b * k, -1)
         out = self.q_net(torch.cat([z.repeat_interleave(k, dim=0), xs], dim=-1))
         return out.reshape(b, k, k).diagonal(dim1=1, dim2=2)
 
@@ -119,9 +118,12 @@ class PDQNActor(OffPolicyActor):
         matrix products over other row counts may round differently, by float32 ulps.)"""
         z = self.normalizer(obs)
         if self.param_mask is not None:
-            mask = torch.as_tensor(self.param_mask, dtype=x.dtype)
-            x = x * mask[k]
+            x = x * self._mask(x.dtype)[k]
         return self.q_net(torch.cat([z, x], dim=-1)).gather(1, k[:, None]).squeeze(1)
+
+    def _mask(self, dtype: torch.dtype) -> torch.Tensor:
+        """``param_mask`` as a ``(K, P)`` tensor of ``dtype`` (the multi-pass's input mask)."""
+        return torch.as_tensor(self.param_mask, dtype=dtype)
 
     @torch.no_grad()
     def greedy(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
