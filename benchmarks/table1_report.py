@@ -1,9 +1,14 @@
 """Table 1 and the paper's figures from a ``chpo sweep`` folder (docs/sweeps.md).
 
     .venv/bin/python benchmarks/table1_report.py runs/table1 [--out benchmarks/results]
+    .venv/bin/python benchmarks/table1_report.py SOURCE [SOURCE ...] [--grid GRID.yaml] --out DIR
 
 Reads ``SWEEP/results.json`` (one row per finished run, with each run's held-out episodes)
-and every run's ``progress.csv``; writes into ``--out`` (default: the sweep folder):
+and every run's ``progress.csv``; writes into ``--out`` (default: the first sweep folder).
+Several sources make one table: sweep folders (e.g. parts of one grid run on several
+machines) and rows files (a ``results.json`` or an earlier ``table1.json`` whose run folders
+are gone; their runs are in the table but have no curves). A run in two sources is an error.
+``--grid`` counts the finished runs against a whole grid file, per task. Writes:
 
 * ``table1.md``: rows task x cost limit, columns methods; each cell the reward and the cost,
   mean ± std over the pooled held-out episodes of all seeds (3 seeds x 40 = 120 in Table 1),
@@ -11,9 +16,11 @@ and every run's ``progress.csv``; writes into ``--out`` (default: the sweep fold
   within the limit in bold, and CHPO's realised C/A ratio (mean over seeds);
 * ``table1.json``: the rows the table was made from (``results.json``'s, per run);
 * ``curves_TASK.png``: training reward and cost against env steps per method, mean over
-  seeds with a ± 1 std band, one column per limit, the limit dashed (Figs. 2, 4, 5);
-* ``chpo_vs_hpo.png``: CHPO against HPO on every task, at limit 1 or the lowest one
-  (Figs. 3, 6);
+  seeds with a ± 1 std band, one column per limit, the limit dashed (Figs. 2, 4, 5); drawn
+  only when every run of the task has its ``progress.csv`` at hand, so that a figure never
+  shows a silent subset (an earlier figure is then left as it is, and the report says so);
+* ``chpo_vs_hpo.png``: CHPO against HPO on every task whose CHPO and HPO runs all have
+  their ``progress.csv``, at limit 1 or the lowest one (Figs. 3, 6);
 * ``ca_study.png``: held-out reward and cost of every CHPO run against its realised C/A ratio
   (Figs. 7, 8; the ratios come from ``switch_margin``, docs/sweeps.md).
 
@@ -49,17 +56,49 @@ HardMove. The paper's other cells (rewards, Moving, Parking, the baselines) are 
 to the project, so the table leaves them out rather than guess them."""
 
 
-def load_rows(sweep: Path) -> list[dict[str, Any]]:
-    path = sweep / "results.json"
+def load_rows(source: Path) -> list[dict[str, Any]]:
+    """The rows of a sweep folder (its ``results.json``) or of a rows file."""
+    path = source / "results.json" if source.is_dir() else source
     if not path.exists():
         raise SystemExit(f"{path} not found: run chpo sweep first")
     rows = json.loads(path.read_text())
+    if not isinstance(rows, list):
+        raise SystemExit(f"{path}: expected a list of run rows, got {type(rows).__name__}")
     for row in rows:
         for key in ("task", "algo", "cost_limit", "episode_returns", "episode_costs"):
             if key not in row:
                 raise SystemExit(f"{path}: row {row.get('run')} has no {key!r} (a sweep made "
                                  "before per-episode results were kept: rerun its eval)")
     return rows
+
+
+def load_sources(sources: Sequence[Path]) -> tuple[list[dict[str, Any]], dict[str, Path]]:
+    """The rows of every source, and the run folder of each row that has one.
+
+    A run's folder is ``SWEEP/NAME`` for a sweep folder's rows; a rows file's runs have none.
+    The same run name in two sources is an error: the table would count its episodes twice.
+    """
+    rows: list[dict[str, Any]] = []
+    folders: dict[str, Path] = {}
+    origin: dict[str, Path] = {}
+    for source in sources:
+        for row in load_rows(source):
+            name = row.get("run")
+            if name in origin:
+                raise SystemExit(f"run {name!r} is in both {origin[name]} and {source}: "
+                                 "drop one of them (a run may count once)")
+            origin[name] = source
+            rows.append(row)
+            if source.is_dir():
+                folders[name] = source / name
+    return rows, folders
+
+
+def grid_runs(grid: Path) -> list[tuple[str, str]]:
+    """``(run name, task)`` of every run of a grid file, in its order."""
+    from chpo_core.sweep import load_grid
+
+    return [(spec.name, spec.config.task) for spec in load_grid(grid).runs]
 
 
 def _ordered(values: Sequence[Any], order: Sequence[Any]) -> list[Any]:
@@ -107,24 +146,53 @@ def table(rows: Sequence[dict[str, Any]]) -> tuple[list[str], list[float], list[
     return tasks, limits, methods, cells
 
 
-def _progress(rows: Sequence[dict[str, Any]], sweep: Path) -> str:
-    """``N of M runs finished`` (M from the sweep's ``sweep.json``), dated."""
+def _progress(rows: Sequence[dict[str, Any]], sources: Sequence[Path],
+              grid: Path | None) -> str:
+    """``N of M runs finished`` (M from ``grid`` or the one sweep's ``sweep.json``), dated,
+    with the per-task counts against ``grid``."""
     today = datetime.date.today().isoformat()
-    try:
-        total = len(json.loads((sweep / "sweep.json").read_text())["runs"])
-    except (OSError, ValueError, KeyError, TypeError):
+    if grid is not None:
+        runs = grid_runs(grid)
+        have = {r["run"] for r in rows}
+        done = sum(name in have for name, _ in runs)
+        tasks = _ordered([t for _, t in runs], TASKS)
+        per_task = ", ".join(
+            f"{t} {sum(n in have for n, tt in runs if tt == t)} of "
+            f"{sum(tt == t for _, tt in runs)}" for t in tasks)
+        state = "complete" if done == len(runs) else "a partial result"
+        return (f"{done} of the {len(runs)} runs of `{grid.name}` finished by {today} "
+                f"({state}; {per_task})")
+    total = None
+    if len(sources) == 1 and sources[0].is_dir():
+        try:
+            total = len(json.loads((sources[0] / "sweep.json").read_text())["runs"])
+        except (OSError, ValueError, KeyError, TypeError):
+            total = None
+    if total is None:
         return f"{len(rows)} finished runs on {today}"
     state = "complete" if len(rows) == total else "a partial result"
     return f"{len(rows)} of its {total} runs finished on {today} ({state})"
 
 
-def table_markdown(rows: Sequence[dict[str, Any]], sweep: Path) -> str:
+def _sources_text(sources: Sequence[Path]) -> str:
+    folders = [f"`{s}`" for s in sources if s.is_dir()]
+    files = [f"`{s}`" for s in sources if not s.is_dir()]
+    parts = ([", ".join(folders)] if folders else []) + (
+        [f"the rows of {', '.join(files)} (runs without their folders, so without curves)"]
+        if files else [])
+    return " and ".join(parts)
+
+
+def table_markdown(rows: Sequence[dict[str, Any]], sources: Path | Sequence[Path],
+                   grid: Path | None = None) -> str:
+    sources = [sources] if isinstance(sources, Path) else list(sources)
     tasks, limits, methods, cells = table(rows)
     episodes = sorted({c["episodes"] for c in cells.values()})
     seeds = sorted({c["seeds"] for c in cells.values()})
     lines = [
         "# Table 1: held-out reward and cost", "",
-        f"From `{sweep}`: {_progress(rows, sweep)}. Each cell: reward / cost, mean ± std over "
+        f"From {_sources_text(sources)}: {_progress(rows, sources, grid)}. "
+        "Each cell: reward / cost, mean ± std over "
         f"the pooled held-out episodes of every seed ({'/'.join(map(str, episodes))} episodes "
         f"from {'/'.join(map(str, seeds))} seeds); {CHECK}: the mean cost is within the limit; "
         "**bold**: the best reward among the methods within the limit. HPO ignores the limit "
@@ -182,16 +250,24 @@ def read_curve(run: Path, key: str, smooth: int = 5) -> tuple[np.ndarray, np.nda
     return steps, out
 
 
-def seed_band(sweep: Path, runs: Sequence[dict[str, Any]], key: str
+def seed_band(folders: dict[str, Path], runs: Sequence[dict[str, Any]], key: str
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Mean and std over seeds of a progress column, on the epochs every seed has."""
-    curves = [read_curve(sweep / r["run"], key) for r in runs
-              if (sweep / r["run"] / "progress.csv").exists()]
+    curves = [read_curve(folders[r["run"]], key) for r in runs if has_curve(folders, r)]
     if not curves:
         return None
     n = min(len(steps) for steps, _ in curves)
     stacked = np.stack([values[:n] for _, values in curves])
     return curves[0][0][:n], np.nanmean(stacked, axis=0), np.nanstd(stacked, axis=0)
+
+
+def has_curve(folders: dict[str, Path], row: dict[str, Any]) -> bool:
+    folder = folders.get(row["run"])
+    return folder is not None and (folder / "progress.csv").exists()
+
+
+def _without_curves(rows: Sequence[dict[str, Any]], folders: dict[str, Path]) -> int:
+    return sum(not has_curve(folders, r) for r in rows)
 
 
 def _plot_band(ax: Any, band: tuple[np.ndarray, np.ndarray, np.ndarray] | None, label: str,
@@ -203,7 +279,8 @@ def _plot_band(ax: Any, band: tuple[np.ndarray, np.ndarray, np.ndarray] | None, 
     ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2, lw=0)
 
 
-def plot_task_curves(rows: Sequence[dict[str, Any]], sweep: Path, out: Path) -> list[Path]:
+def plot_task_curves(rows: Sequence[dict[str, Any]], folders: dict[str, Path], out: Path,
+                     notes: list[str]) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -213,13 +290,19 @@ def plot_task_curves(rows: Sequence[dict[str, Any]], sweep: Path, out: Path) -> 
     colors = dict(zip(METHODS, plt.get_cmap("tab10").colors, strict=False))
     written = []
     for task in tasks:
+        task_rows = [r for r in rows if r["task"] == task]
+        missing = _without_curves(task_rows, folders)
+        if missing:
+            notes.append(f"curves_{task}.png not drawn: {missing} of the task's "
+                         f"{len(task_rows)} runs have no progress.csv at hand")
+            continue
         fig, axes = plt.subplots(2, len(limits), figsize=(4.2 * len(limits), 6.4),
                                  squeeze=False)
         for j, limit in enumerate(limits):
             for m in methods:
                 runs = cell_runs(rows, task, limit, m)
                 for i, key in enumerate(("charts/episodic_return", "charts/episodic_cost")):
-                    _plot_band(axes[i][j], seed_band(sweep, runs, key),
+                    _plot_band(axes[i][j], seed_band(folders, runs, key),
                                f"{LABELS.get(m, m)} ({len(runs)} seeds)", colors.get(m))
             axes[1][j].axhline(limit, color="k", ls="--", lw=1, label=f"limit {limit:g}")
             axes[0][j].set_title(f"{task}, limit {limit:g}: reward")
@@ -236,24 +319,31 @@ def plot_task_curves(rows: Sequence[dict[str, Any]], sweep: Path, out: Path) -> 
     return written
 
 
-def plot_chpo_vs_hpo(rows: Sequence[dict[str, Any]], sweep: Path, out: Path) -> Path | None:
+def plot_chpo_vs_hpo(rows: Sequence[dict[str, Any]], folders: dict[str, Path], out: Path,
+                     notes: list[str]) -> Path | None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     tasks, limits, _, _ = table(rows)
+    limit = 1.0 if 1.0 in limits else limits[0]
     tasks = [t for t in tasks if any(r["task"] == t and r["algo"] == "hpo" for r in rows)
              and any(r["task"] == t and r["algo"] == "chpo" for r in rows)]
+    for task in list(tasks):
+        shown = cell_runs(rows, task, limit, "chpo") + cell_runs(rows, task, limit, "hpo")
+        if missing := _without_curves(shown, folders):
+            notes.append(f"chpo_vs_hpo.png leaves out {task}: {missing} of its {len(shown)} "
+                         "CHPO and HPO runs have no progress.csv at hand")
+            tasks.remove(task)
     if not tasks:
         return None
-    limit = 1.0 if 1.0 in limits else limits[0]
     fig, axes = plt.subplots(2, len(tasks), figsize=(4.2 * len(tasks), 6.4), squeeze=False)
     for j, task in enumerate(tasks):
         for m, color in (("chpo", "tab:blue"), ("hpo", "tab:orange")):
             runs = cell_runs(rows, task, limit, m)
             for i, key in enumerate(("charts/episodic_return", "charts/episodic_cost")):
-                _plot_band(axes[i][j], seed_band(sweep, runs, key), LABELS[m], color)
+                _plot_band(axes[i][j], seed_band(folders, runs, key), LABELS[m], color)
         axes[1][j].axhline(limit, color="k", ls="--", lw=1, label=f"limit {limit:g}")
         axes[0][j].set_title(f"{task}: reward")
         axes[1][j].set_title(f"{task}: cost (limit {limit:g})")
@@ -307,17 +397,27 @@ def plot_ca_study(rows: Sequence[dict[str, Any]], out: Path) -> Path | None:
     return path
 
 
-def report(sweep: Path, out: Path | None = None) -> list[Path]:
-    """Write the table, its rows and the figures; returns the files written."""
-    out = out or sweep
+def report(sources: Path | Sequence[Path], out: Path | None = None, grid: Path | None = None,
+           notes: list[str] | None = None) -> list[Path]:
+    """Write the table, its rows and the figures; returns the files written. ``notes``
+    receives a line for each figure left undrawn (runs without their progress)."""
+    sources = [sources] if isinstance(sources, Path) else list(sources)
+    if not sources:
+        raise SystemExit("no source given: name a sweep folder or a rows file")
+    out = out or sources[0]
     out.mkdir(parents=True, exist_ok=True)
-    rows = load_rows(sweep)
+    rows, folders = load_sources(sources)
     if not rows:
-        raise SystemExit(f"{sweep}/results.json has no finished run yet")
-    (out / "table1.md").write_text(table_markdown(rows, sweep))
+        raise SystemExit(f"{', '.join(map(str, sources))}: no finished run yet")
+    if grid is not None:  # the grid's order, so the rows file reads like one sweep's
+        order = {name: i for i, (name, _) in enumerate(grid_runs(grid))}
+        rows.sort(key=lambda r: order.get(r["run"], len(order)))
+    notes = notes if notes is not None else []
+    (out / "table1.md").write_text(table_markdown(rows, sources, grid))
     (out / "table1.json").write_text(json.dumps(rows, indent=1) + "\n")
-    written = [out / "table1.md", out / "table1.json", *plot_task_curves(rows, sweep, out)]
-    for path in (plot_chpo_vs_hpo(rows, sweep, out), plot_ca_study(rows, out)):
+    written = [out / "table1.md", out / "table1.json",
+               *plot_task_curves(rows, folders, out, notes)]
+    for path in (plot_chpo_vs_hpo(rows, folders, out, notes), plot_ca_study(rows, out)):
         if path is not None:
             written.append(path)
     return written
@@ -325,11 +425,20 @@ def report(sweep: Path, out: Path | None = None) -> list[Path]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("sweep", type=Path, help="a chpo sweep folder")
-    parser.add_argument("--out", type=Path, help="output folder (default: the sweep folder)")
+    parser.add_argument("sources", type=Path, nargs="+",
+                        help="chpo sweep folders and rows files (results.json, table1.json)")
+    parser.add_argument("--out", type=Path,
+                        help="output folder (default: the first source, a sweep folder)")
+    parser.add_argument("--grid", type=Path,
+                        help="the whole grid file, to count its finished runs per task")
     args = parser.parse_args(argv)
-    for path in report(args.sweep, args.out):
+    if args.out is None and not args.sources[0].is_dir():
+        parser.error("--out is needed when the first source is a rows file")
+    notes: list[str] = []
+    for path in report(args.sources, args.out, args.grid, notes):
         print(f"wrote {path}")
+    for line in notes:
+        print(line)
     return 0
 
 

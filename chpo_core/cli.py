@@ -7,6 +7,7 @@
     chpo eval --run runs/moving --episodes 40 --seed 1 --json eval.json [--stochastic]
               [--render DIR]
     chpo sweep benchmarks/table1.yaml --out runs/table1 [--workers 2] [--backend ray]
+               [--only task=parking]
 
 Every field of :class:`chpo_core.config.TrainConfig` is a ``chpo train`` flag, its help
 text being the field's docstring and its allowed values; ``chpo train --help`` groups them
@@ -91,6 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--ray-address", metavar="ADDR", default=None,
                     help="join this Ray cluster (DIR on storage every node shares) instead of "
                     "starting a local Ray instance")
+    sw.add_argument("--only", action="append", default=[], metavar="KEY=V1,V2",
+                    help="run only the runs with these grid values (repeatable; the keys "
+                    "and values as in run names, e.g. --only task=parking,sliding)")
     return parser
 
 
@@ -147,12 +151,12 @@ def _run_training(run: Any, command: str, out: Path) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from chpo_core.sweep import SweepError, load_grid, run_sweep
+    from chpo_core.sweep import SweepError, load_grid, parse_only, run_sweep
 
     try:
         sweep = load_grid(args.grid)
         failed = run_sweep(sweep, args.out, workers=args.workers, backend=args.backend,
-                           ray_address=args.ray_address)
+                           ray_address=args.ray_address, only=parse_only(args.only))
     except SweepError as err:
         print(f"chpo sweep: {err}", file=sys.stderr)
         return 2

@@ -42,7 +42,7 @@ import traceback
 import types
 import typing
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -316,6 +316,43 @@ def _name_part(value: Any) -> str:
     if isinstance(value, (list, tuple)):
         return "+".join(_name_part(v) for v in value)
     return str(value)
+
+
+def select_runs(sweep: Sweep, only: Mapping[str, Sequence[str]] | None) -> list[RunSpec]:
+    """The runs of ``sweep`` whose grid value of every key of ``only`` is one of its values,
+    written as in run names (``{"task": ["parking"], "cost_limit": ["1.5"]}``).
+
+    For running part of a grid (a task on its own, or the parts on several machines) into a
+    folder the whole grid can use later. A key the grid does not vary, or a value no run has,
+    is an error: a typo would otherwise select nothing and report success.
+    """
+    if not only:
+        return list(sweep.runs)
+    for key, values in only.items():
+        if key not in sweep.grid_keys:
+            raise SweepError(f"--only {key}=...: {key!r} is not a grid key of this file "
+                             f"(its grid keys: {', '.join(sweep.grid_keys) or 'none'})")
+        have = {_name_part(spec.values[key]) for spec in sweep.runs if key in spec.values}
+        for value in values:
+            if value not in have:
+                raise SweepError(f"--only {key}={value}: no run of this grid has {key} "
+                                 f"{value!r} (it has {', '.join(sorted(have))})")
+    return [spec for spec in sweep.runs
+            if all(key in spec.values and _name_part(spec.values[key]) in values
+                   for key, values in only.items())]
+
+
+def parse_only(items: Sequence[str]) -> dict[str, list[str]]:
+    """``--only KEY=V1,V2`` options as ``{KEY: [V1, V2]}`` (a key given twice joins)."""
+    only: dict[str, list[str]] = {}
+    for item in items:
+        key, sep, values = item.partition("=")
+        parts = [v.strip() for v in values.split(",") if v.strip()]
+        if not sep or not key.strip() or not parts:
+            raise SweepError(f"--only {item!r}: expected KEY=VALUE[,VALUE...], "
+                             "e.g. --only task=parking,sliding")
+        only.setdefault(key.strip(), []).extend(parts)
+    return only
 
 
 # ---------------------------------------------------------------------------- a run folder
@@ -668,9 +705,13 @@ def _logged_run(payload: dict[str, Any]) -> dict[str, Any]:
 
 def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
               backend: str = "local", ray_address: str | None = None,
-              log: Callable[[str], None] | None = None) -> list[RunSpec]:
-    """Run every unfinished run of ``sweep`` in ``out``; returns the runs that failed."""
+              log: Callable[[str], None] | None = None,
+              only: Mapping[str, Sequence[str]] | None = None) -> list[RunSpec]:
+    """Run every unfinished run of ``sweep`` in ``out`` (of those :func:`select_runs` picks
+    with ``only``); returns the runs that failed. The results files list every finished run
+    of the folder, selected or not."""
     say = log or (lambda line: print(line, flush=True))
+    selected = {spec.name for spec in select_runs(sweep, only)}
     if backend not in BACKENDS:
         raise SweepError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if workers is not None and workers < 1:
@@ -691,6 +732,9 @@ def run_sweep(sweep: Sweep, out: str | Path, workers: int | None = None,
     write_results(sweep, out, summaries)
     todo = [spec for spec in sweep.runs if status[spec.name] != "done"]
     done = len(sweep.runs) - len(todo)
+    if only:
+        say(f"--only selects {len(selected)} of the {len(sweep.runs)} runs")
+        todo = [spec for spec in todo if spec.name in selected]
     resume = sum(status[spec.name] == "resume" for spec in todo)
     say(f"sweep {out}: {len(sweep.runs)} runs, {done} finished, {resume} to resume, "
         f"{len(todo) - resume} to start")

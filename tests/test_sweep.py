@@ -184,6 +184,37 @@ def test_cli_reports_a_bad_grid_file(tmp_path, capsys):
     assert "--backend ray" in capsys.readouterr().err
 
 
+def test_only_runs_part_of_the_grid_into_a_folder_the_whole_grid_continues(tmp_path, capsys):
+    tiny = tmp_path / "tiny.yaml"
+    tiny.write_text(TINY_GRID)
+    out = tmp_path / "part"
+    assert main(["sweep", str(tiny), "--out", str(out), "--workers", "2",
+                 "--only", "algo=hpo", "--only", "seed=1"]) == 0
+    assert "--only selects 1 of the 4 runs" in capsys.readouterr().out
+    rows = json.loads((out / "results.json").read_text())
+    assert [r["run"] for r in rows] == ["algo=hpo,seed=1"]
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == ["algo=hpo,seed=1"]
+    # Another part (seed 0) joins the same folder; the results list both parts' runs.
+    sweep = load_grid(tiny)
+    lines: list[str] = []
+    assert run_sweep(sweep, out, workers=2, log=lines.append,
+                     only={"seed": ["0"]}) == []
+    assert lines[0] == "--only selects 2 of the 4 runs"
+    assert lines[1].endswith("1 finished, 0 to resume, 2 to start"), lines[1]
+    assert {r["run"] for r in json.loads((out / "results.json").read_text())} == {
+        "algo=hpo,seed=1", "algo=chpo,seed=0", "algo=hpo,seed=0"}
+    # Bad selections name the key or value, and start nothing.
+    for only, needles in ((["alg=hpo"], ["'alg'", "algo, seed"]),
+                          (["algo=hppo"], ["algo=hppo", "chpo, hpo"]),
+                          (["algo"], ["'algo'", "KEY=VALUE"])):
+        assert main(["sweep", str(tiny), "--out", str(tmp_path / "bad"),
+                     *[f"--only={o}" for o in only]]) == 2
+        err = capsys.readouterr().err
+        for needle in needles:
+            assert needle in err, (needle, err)
+    assert not (tmp_path / "bad").exists()
+
+
 # ---------------------------------------------------------------------------- local sweep
 
 
@@ -456,6 +487,46 @@ def test_table1_report_from_the_tiny_sweep(local_sweep, tmp_path):
     ca = np.mean([r["ca_ratio"] for r in rows if r["algo"] == "chpo"])
     assert cells[4] == f"{ca:.2f}" and 0 < ca < 1  # CHPO made cost updates
     assert json.loads((tmp_path / "table1.json").read_text()) == rows
+
+
+def test_table1_report_joins_a_sweep_folder_and_a_rows_file(local_sweep, grid_file, tmp_path):
+    # A rows file stands for runs whose folders are gone (another machine, a lost disk):
+    # its runs are in the table but not in the curves, and a figure that would show only a
+    # subset of a task's runs is not drawn.
+    import shutil
+
+    out, _ = local_sweep
+    report = _report_module()
+    rows = json.loads((out / "results.json").read_text())
+    rows_file = tmp_path / "chpo_rows.json"
+    rows_file.write_text(json.dumps([r for r in rows if r["algo"] == "chpo"]))
+    part = tmp_path / "hpo_sweep"
+    part.mkdir()
+    (part / "results.json").write_text(json.dumps([r for r in rows if r["algo"] == "hpo"]))
+    for row in rows:
+        if row["algo"] == "hpo":
+            shutil.copytree(out / row["run"], part / row["run"])
+    whole, joined = tmp_path / "whole", tmp_path / "joined"
+    report.report(out, whole)
+    notes: list[str] = []
+    written = {p.name for p in report.report([part, rows_file], joined, grid_file, notes)}
+    table = (joined / "table1.md").read_text().splitlines()
+    # The same cells as the one-folder report's, from the same episodes.
+    assert table[4:] == (whole / "table1.md").read_text().splitlines()[4:]
+    assert f"{len(rows)} of the {len(rows)} runs of `{grid_file.name}`" in table[2]
+    assert "complete" in table[2] and str(rows_file) in table[2]
+    assert "curves_moving.png" not in written and "chpo_vs_hpo.png" not in written
+    assert any(n.startswith("curves_moving.png not drawn") for n in notes)
+    assert {r["run"] for r in json.loads((joined / "table1.json").read_text())} == {
+        r["run"] for r in rows}
+    # Half the grid: counted as such.
+    report.report([part], tmp_path / "half", grid_file)
+    head = (tmp_path / "half" / "table1.md").read_text().splitlines()[2]
+    n_hpo = sum(r["algo"] == "hpo" for r in rows)
+    assert f"{n_hpo} of the {len(rows)} runs" in head and "a partial result" in head
+    # A run in two sources would count its episodes twice.
+    with pytest.raises(SystemExit, match="is in both"):
+        report.report([out, rows_file], tmp_path / "twice")
 
 
 def test_the_eta_weighs_each_run_left_by_its_steps_and_algorithm():
