@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import csv
 import datetime
+import functools
 import json
 import math
 from collections.abc import Sequence
@@ -94,8 +95,10 @@ def load_sources(sources: Sequence[Path]) -> tuple[list[dict[str, Any]], dict[st
     return rows, folders
 
 
+@functools.lru_cache(maxsize=4)
 def grid_runs(grid: Path) -> list[tuple[str, str]]:
-    """``(run name, task)`` of every run of a grid file, in its order."""
+    """``(run name, task)`` of every run of a grid file, in its order (read once per report:
+    the rows' order and the progress line both use it)."""
     from chpo_core.sweep import load_grid
 
     return [(spec.name, spec.config.task) for spec in load_grid(grid).runs]
