@@ -7,8 +7,10 @@
 # a negative margin moves the switching threshold below the limit and raises the share of
 # cost updates (the C/A ratio). At limit 1 the margins below put the threshold at 0.25, 0.5,
 # 0.75 and 1; the ratio each one realises depends on the task and is what the figure's x axis
-# shows (the final switch/ca_ratio of progress.csv). Not run yet: if two margins realise
-# about the same ratio on a task, add a margin between the neighbouring ones.
+# shows (the final switch/ca_ratio of progress.csv). If two margins realise about the same
+# ratio on a task, add a margin between the neighbouring ones. HardMove's 12 runs are done
+# (docs/sweeps.md, "C/A ratios"): all four margins realise 0.60-0.74 there, so its spread
+# needs positive margins as well.
 base:
   algo: chpo
   cost_limit: 1
