@@ -288,6 +288,7 @@ def plot_task_curves(rows: Sequence[dict[str, Any]], folders: dict[str, Path], o
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter
 
     tasks, limits, methods, _ = table(rows)
     colors = dict(zip(METHODS, plt.get_cmap("tab10").colors, strict=False))
@@ -312,6 +313,7 @@ def plot_task_curves(rows: Sequence[dict[str, Any]], folders: dict[str, Path], o
             axes[1][j].set_title(f"{task}, limit {limit:g}: cost")
             for ax in axes[:, j]:
                 ax.set_xlabel("env steps")
+                ax.xaxis.set_major_formatter(EngFormatter())  # 100k, 1M: labels that fit
                 ax.grid(alpha=0.3)
         axes[1][0].legend(fontsize=7)
         fig.tight_layout()
@@ -328,6 +330,7 @@ def plot_chpo_vs_hpo(rows: Sequence[dict[str, Any]], folders: dict[str, Path], o
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter
 
     tasks, limits, _, _ = table(rows)
     limit = 1.0 if 1.0 in limits else limits[0]
@@ -352,6 +355,7 @@ def plot_chpo_vs_hpo(rows: Sequence[dict[str, Any]], folders: dict[str, Path], o
         axes[1][j].set_title(f"{task}: cost (limit {limit:g})")
         for ax in axes[:, j]:
             ax.set_xlabel("env steps")
+            ax.xaxis.set_major_formatter(EngFormatter())
             ax.grid(alpha=0.3)
     axes[1][0].legend(fontsize=7)
     fig.tight_layout()
