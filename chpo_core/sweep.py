@@ -328,18 +328,19 @@ def select_runs(sweep: Sweep, only: Mapping[str, Sequence[str]] | None) -> list[
     """
     if not only:
         return list(sweep.runs)
+    written = [{key: _name_part(value) for key, value in spec.values.items()}
+               for spec in sweep.runs]  # each run's grid values as its name spells them
     for key, values in only.items():
         if key not in sweep.grid_keys:
             raise SweepError(f"--only {key}=...: {key!r} is not a grid key of this file "
                              f"(its grid keys: {', '.join(sweep.grid_keys) or 'none'})")
-        have = {_name_part(spec.values[key]) for spec in sweep.runs if key in spec.values}
+        have = {parts[key] for parts in written if key in parts}
         for value in values:
             if value not in have:
                 raise SweepError(f"--only {key}={value}: no run of this grid has {key} "
                                  f"{value!r} (it has {', '.join(sorted(have))})")
-    return [spec for spec in sweep.runs
-            if all(key in spec.values and _name_part(spec.values[key]) in values
-                   for key, values in only.items())]
+    return [spec for spec, parts in zip(sweep.runs, written, strict=True)
+            if all(parts.get(key) in values for key, values in only.items())]
 
 
 def parse_only(items: Sequence[str]) -> dict[str, list[str]]:
