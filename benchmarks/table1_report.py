@@ -376,21 +376,28 @@ def plot_ca_study(rows: Sequence[dict[str, Any]], out: Path) -> Path | None:
     if not runs:
         return None
     tasks = _ordered([r["task"] for r in runs], TASKS)
-    limits = sorted({float(r["cost_limit"]) for r in runs})
-    colors = dict(zip(limits, plt.get_cmap("viridis")(np.linspace(0, 0.85, len(limits))),
+    # One colour per switching threshold (limit + switch_margin, Algorithm 1's eta): what a
+    # C/A study varies; a Table 1 row has margin 0, so there the colours are its limits.
+    groups = sorted({(float(r["cost_limit"]), float(r.get("switch_margin", 0.0)))
+                     for r in runs})
+    colors = dict(zip(groups, plt.get_cmap("viridis")(np.linspace(0, 0.85, len(groups))),
                       strict=True))
+    thresholds = any(margin for _, margin in groups)
     fig, axes = plt.subplots(2, len(tasks), figsize=(4.2 * len(tasks), 6.4), squeeze=False)
     for j, task in enumerate(tasks):
-        for limit in limits:
-            group = [r for r in runs if r["task"] == task and float(r["cost_limit"]) == limit]
+        for limit, margin in groups:
+            group = [r for r in runs if r["task"] == task and float(r["cost_limit"]) == limit
+                     and float(r.get("switch_margin", 0.0)) == margin]
             if not group:
                 continue
+            label = f"limit {limit:g}" + (f", threshold {limit + margin:g}" if thresholds else "")
             ca = [r["ca_ratio"] for r in group]
             for i, key in enumerate(("reward", "cost")):
                 axes[i][j].errorbar(ca, [r[f"{key}_mean"] for r in group],
                                     yerr=[r[f"{key}_std"] for r in group], fmt="o", ms=4,
-                                    capsize=2, color=colors[limit], label=f"limit {limit:g}")
-            axes[1][j].axhline(limit, color=colors[limit], ls="--", lw=1)
+                                    capsize=2, color=colors[limit, margin], label=label)
+        for limit in sorted({limit for limit, _ in groups}):
+            axes[1][j].axhline(limit, color="grey", ls="--", lw=1)
         axes[0][j].set_title(f"{task}: held-out reward")
         axes[1][j].set_title(f"{task}: held-out cost")
         for ax in axes[:, j]:

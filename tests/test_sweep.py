@@ -134,7 +134,10 @@ def test_table1_grid_is_the_papers_protocol():
         k: defaults[k] for k in ("num_zones", "cost_mode")}
     assert sweep.eval.episodes == 40 and not sweep.eval.stochastic
     assert sweep.eval.seed not in {0, 1, 2}
-    assert len(load_grid(ROOT / "benchmarks" / "ca_study.yaml").runs) == 48
+    ca_study = load_grid(ROOT / "benchmarks" / "ca_study.yaml").runs
+    assert len(ca_study) == 48 + 9  # 4 tasks x 4 margins x 3 seeds, HardMove's 3 more margins
+    assert sorted({r.config.switch_margin for r in ca_study if r.config.task == "moving"}) == [
+        -0.75, -0.5, -0.25, 0.0]
 
 
 def test_run_names_are_readable_and_exact():
