@@ -378,16 +378,18 @@ def plot_ca_study(rows: Sequence[dict[str, Any]], out: Path) -> Path | None:
     tasks = _ordered([r["task"] for r in runs], TASKS)
     # One colour per switching threshold (limit + switch_margin, Algorithm 1's eta): what a
     # C/A study varies; a Table 1 row has margin 0, so there the colours are its limits.
-    groups = sorted({(float(r["cost_limit"]), float(r.get("switch_margin", 0.0)))
-                     for r in runs})
+    def threshold_of(r: dict[str, Any]) -> tuple[float, float]:
+        return float(r["cost_limit"]), float(r.get("switch_margin", 0.0))
+
+    groups = sorted({threshold_of(r) for r in runs})
     colors = dict(zip(groups, plt.get_cmap("viridis")(np.linspace(0, 0.85, len(groups))),
                       strict=True))
     thresholds = any(margin for _, margin in groups)
     fig, axes = plt.subplots(2, len(tasks), figsize=(4.2 * len(tasks), 6.4), squeeze=False)
     for j, task in enumerate(tasks):
         for limit, margin in groups:
-            group = [r for r in runs if r["task"] == task and float(r["cost_limit"]) == limit
-                     and float(r.get("switch_margin", 0.0)) == margin]
+            group = [r for r in runs
+                     if r["task"] == task and threshold_of(r) == (limit, margin)]
             if not group:
                 continue
             label = f"limit {limit:g}" + (f", threshold {limit + margin:g}" if thresholds else "")
