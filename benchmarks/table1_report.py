@@ -273,6 +273,15 @@ def _without_curves(rows: Sequence[dict[str, Any]], folders: dict[str, Path]) ->
     return sum(not has_curve(folders, r) for r in rows)
 
 
+def _env_steps_axis(ax: Any) -> None:
+    """A curve's x axis: env steps in 100k / 1M (labels that fit), with a grid."""
+    from matplotlib.ticker import EngFormatter
+
+    ax.set_xlabel("env steps")
+    ax.xaxis.set_major_formatter(EngFormatter())
+    ax.grid(alpha=0.3)
+
+
 def _plot_band(ax: Any, band: tuple[np.ndarray, np.ndarray, np.ndarray] | None, label: str,
                color: Any) -> None:
     if band is None:
@@ -288,7 +297,6 @@ def plot_task_curves(rows: Sequence[dict[str, Any]], folders: dict[str, Path], o
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import EngFormatter
 
     tasks, limits, methods, _ = table(rows)
     colors = dict(zip(METHODS, plt.get_cmap("tab10").colors, strict=False))
@@ -312,9 +320,7 @@ def plot_task_curves(rows: Sequence[dict[str, Any]], folders: dict[str, Path], o
             axes[0][j].set_title(f"{task}, limit {limit:g}: reward")
             axes[1][j].set_title(f"{task}, limit {limit:g}: cost")
             for ax in axes[:, j]:
-                ax.set_xlabel("env steps")
-                ax.xaxis.set_major_formatter(EngFormatter())  # 100k, 1M: labels that fit
-                ax.grid(alpha=0.3)
+                _env_steps_axis(ax)
         axes[1][0].legend(fontsize=7)
         fig.tight_layout()
         path = out / f"curves_{task}.png"
@@ -330,7 +336,6 @@ def plot_chpo_vs_hpo(rows: Sequence[dict[str, Any]], folders: dict[str, Path], o
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import EngFormatter
 
     tasks, limits, _, _ = table(rows)
     limit = 1.0 if 1.0 in limits else limits[0]
@@ -354,9 +359,7 @@ def plot_chpo_vs_hpo(rows: Sequence[dict[str, Any]], folders: dict[str, Path], o
         axes[0][j].set_title(f"{task}: reward")
         axes[1][j].set_title(f"{task}: cost (limit {limit:g})")
         for ax in axes[:, j]:
-            ax.set_xlabel("env steps")
-            ax.xaxis.set_major_formatter(EngFormatter())
-            ax.grid(alpha=0.3)
+            _env_steps_axis(ax)
     axes[1][0].legend(fontsize=7)
     fig.tight_layout()
     path = out / "chpo_vs_hpo.png"
